@@ -1,0 +1,166 @@
+"""Frozen config schemas and their validation. Hydra YAML becomes these once, in `train.py`.
+
+Every hyperparameter of the paper's App. D is a field here with the paper's value as default.
+"""
+
+import dataclasses
+from typing import Any
+
+from amf_jax import dynamics, envs
+
+METHODS = ("amf", "ppo")
+FUSIONS = ("alpha", "min", "mean", "max", "fixed")
+
+class ConfigError(ValueError):
+    """A bad config value: `key` names it, the message says what is allowed."""
+
+    def __init__(self, key: str, message: str):
+        super().__init__(f"{key}: {message}")
+        self.key = key
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    name: str = "hopper"
+    delay: int = 40
+    episode_length: int = 1000
+    solver_iterations: int = 1
+    ls_iterations: int = 4
+    beta: float = 0.02
+    alpha_lr: float = 0.01
+    budget: int = 3_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    value_coef: float = 0.5
+    ent_coef: float = 0.0
+    policy_lr: float = 3e-4
+    ext_value_lr: float = 1e-4
+    epochs: int = 10
+    minibatch_size: int = 64
+    max_grad_norm: float = 0.5
+    hidden: tuple[int, ...] = (64, 64)
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodConfig:
+    name: str = "amf"
+    num_models: int = 2
+    fusion: str = "alpha"
+    alpha_init: float = 0.0
+    meta_inner: str = "adam"
+    model_target: str = "next"
+    model: dynamics.DynamicsConfig = dataclasses.field(default_factory=dynamics.DynamicsConfig)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    seed: int = 0
+    total_steps: int = 3_000_000
+    num_envs: int = 16
+    unroll_length: int = 128
+    run_dir: str = "runs/default"
+    replay_capacity: int = 1_100_000
+    warmup_batches: int = 40
+    log_every: int = 5
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    method: MethodConfig = dataclasses.field(default_factory=MethodConfig)
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.unroll_length
+
+    @property
+    def num_iterations(self) -> int:
+        """Training iterations (the warm-up is extra): ceil(total_steps / batch)."""
+        return -(-self.total_steps // self.batch_size)
+
+
+def _positive(key: str, value: Any) -> None:
+    if not value > 0:
+        raise ConfigError(key, f"must be > 0, got {value}")
+
+
+def _choice(key: str, value: Any, allowed: tuple) -> None:
+    if value not in allowed:
+        raise ConfigError(key, f"unknown value {value!r}; allowed: {', '.join(allowed)}")
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Check every value the trainer relies on; raise ConfigError naming the key."""
+    _choice("env.name", cfg.env.name, envs.ENV_NAMES)
+    _choice("method.name", cfg.method.name, METHODS)
+    _choice("method.fusion", cfg.method.fusion, FUSIONS)
+    _choice("method.meta_inner", cfg.method.meta_inner, ("adam", "sgd"))
+    _choice("method.model_target", cfg.method.model_target, ("next", "delta"))
+    _choice("method.model.optimizer", cfg.method.model.optimizer, ("trust_region", "adam"))
+    for key in ("total_steps", "num_envs", "unroll_length", "replay_capacity", "log_every"):
+        _positive(key, getattr(cfg, key))
+    for key in ("episode_length",):
+        _positive(f"env.{key}", getattr(cfg.env, key))
+    if cfg.env.delay < 0:
+        raise ConfigError("env.delay", f"must be >= 0, got {cfg.env.delay}")
+    if cfg.warmup_batches < 0:
+        raise ConfigError("warmup_batches", f"must be >= 0, got {cfg.warmup_batches}")
+    if cfg.method.name == "amf":
+        _positive("env.beta", cfg.env.beta)
+        _positive("env.alpha_lr", cfg.env.alpha_lr)
+    if cfg.method.num_models < 1:
+        raise ConfigError("method.num_models", f"must be >= 1, got {cfg.method.num_models}")
+    for key in ("epochs", "minibatch_size", "policy_lr", "ext_value_lr", "gamma"):
+        _positive(f"ppo.{key}", getattr(cfg.ppo, key))
+    if cfg.batch_size % cfg.ppo.minibatch_size:
+        raise ConfigError(
+            "ppo.minibatch_size",
+            f"{cfg.ppo.minibatch_size} does not divide the batch num_envs*unroll_length = "
+            f"{cfg.num_envs}*{cfg.unroll_length} = {cfg.batch_size}",
+        )
+    m = cfg.method.model
+    for key in ("batch_size", "minibatch_size", "epochs", "kappa"):
+        _positive(f"method.model.{key}", getattr(m, key))
+    if m.batch_size % m.minibatch_size:
+        raise ConfigError(
+            "method.model.minibatch_size",
+            f"{m.minibatch_size} does not divide method.model.batch_size = {m.batch_size}",
+        )
+    if cfg.replay_capacity < cfg.batch_size:
+        raise ConfigError(
+            "replay_capacity",
+            f"{cfg.replay_capacity} is smaller than one batch ({cfg.batch_size})",
+        )
+    return cfg
+
+
+def _build(cls, values: dict, prefix: str):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for name, value in values.items():
+        if name not in fields:
+            key = f"{prefix}{name}"
+            raise ConfigError(key, f"unknown key; allowed: {', '.join(sorted(fields))}")
+        ftype = fields[name].type
+        if dataclasses.is_dataclass(ftype):
+            value = _build(ftype, value or {}, f"{prefix}{name}.")
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def from_dict(values: dict) -> TrainConfig:
+    """Build and validate a TrainConfig from a plain nested dict (e.g. a resolved Hydra config).
+
+    Keys whose value is a dict become the nested dataclasses; `preset` is ignored (its values
+    were merged into the others by Hydra).
+    """
+    values = {k: v for k, v in values.items() if k != "preset"}
+    return validate(_build(TrainConfig, values, ""))
+
+
+def to_dict(cfg: TrainConfig) -> dict:
+    return dataclasses.asdict(cfg)

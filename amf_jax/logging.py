@@ -1,0 +1,63 @@
+"""Host-side metric sinks: JSONL rows and one stdout line per chunk. Nothing here is traced."""
+
+import json
+import math
+import sys
+from typing import IO, Any
+
+import numpy as np
+
+
+def to_python(value: Any) -> Any:
+    """A metric value as JSON: scalars as float/int, arrays as lists, non-finite as None."""
+    arr = np.asarray(value)
+    if arr.ndim:
+        return [to_python(v) for v in arr]
+    item = arr.item()
+    if isinstance(item, float) and not math.isfinite(item):
+        return None
+    return item
+
+
+def rows(metrics: dict, length: int) -> list[dict]:
+    """Split a dict of stacked metrics ([length, ...] each) into `length` flat JSON rows."""
+    host = {k: np.asarray(v) for k, v in metrics.items()}
+    return [{k: to_python(v[i]) for k, v in host.items()} for i in range(length)]
+
+
+class JsonlWriter:
+    """Appends one JSON object per line and flushes, so a killed run keeps what it logged."""
+
+    def __init__(self, path: str):
+        self._file: IO[str] = open(path, "a", encoding="utf-8")
+
+    def write(self, row: dict) -> None:
+        self._file.write(json.dumps(row) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _fmt(value: Any, spec: str) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, list):
+        return "[" + ",".join(_fmt(v, spec) for v in value) + "]"
+    return format(value, spec)
+
+
+def headline(row: dict, total_iterations: int, stream: IO[str] = sys.stdout) -> None:
+    """One line with the headline numbers of the last row of a chunk."""
+    parts = [
+        f"it {row['iteration']}/{total_iterations}",
+        f"steps {row['env_steps']}",
+        f"return {_fmt(row.get('episode_return'), '.1f')}",
+        f"alpha {_fmt(row.get('amf/alpha'), '.4f')}",
+    ]
+    if "amf/q" in row:
+        parts.append(f"q {_fmt(row['amf/q'], '.3f')}")
+    if "model/kl" in row:
+        parts.append(f"model_kl {_fmt(row['model/kl'], '.2e')}")
+    parts.append(f"sps {_fmt(row.get('sps'), '.0f')}")
+    print("  ".join(parts), file=stream, flush=True)

@@ -1,0 +1,176 @@
+"""The α meta-objective (paper §3.3.1, eq. 6–8; DESIGN.md §1.5) and the α step built on it.
+
+θ̃(α) is one inner policy step on the PPO loss of the total reward r_ext + β·r_int(α); the
+meta-objective J(α) is the PPO clipped surrogate of the *extrinsic* advantage at θ̃(α). The
+gradient flows from α through the fusion, the normalisation (eq. 16), the total reward and
+GAE into θ̃; `jax.grad(meta_objective)` is the meta-gradient ∇_α η(π_θ̃) of eq. 8.
+"""
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from amf_jax import ppo
+
+MetaParams = Any
+
+
+class MetaBatch(NamedTuple):
+    """One iteration's on-policy batch, time-major. T steps of E envs.
+
+    obs: [T, E, O] observations as the policy saw them (normalised).
+    action: [T, E, A] sampled (unclipped) actions. log_prob: [T, E] behaviour log π(a|s).
+    reward: [T, E] delayed extrinsic reward. termination, truncation: [T, E] episode ends.
+    value, next_value: [T, E] total-reward critic at s_t and at the true s'_t.
+    ext_advantage: [T, E] GAE of the extrinsic reward under the extrinsic critic V_ζ.
+    intrinsic_input: [K, T, E] what the fusion fuses (the r^j of eq. 15 for AMF).
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    reward: jax.Array
+    termination: jax.Array
+    truncation: jax.Array
+    value: jax.Array
+    next_value: jax.Array
+    ext_advantage: jax.Array
+    intrinsic_input: jax.Array
+
+
+class PolicyState(NamedTuple):
+    """The policy parameters and its optimiser's state (Adam moments, step count)."""
+
+    params: Any
+    opt_state: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class MetaSpec:
+    """Static pieces of the meta-objective.
+
+    fuse(meta_params, intrinsic_input [K, T, E]) -> [T, E] is the fusion f_α before eq. 16.
+    inner = "adam" simulates one step of the policy's own optimiser (clipping, Adam moments,
+    current learning rate), as LIRPG does; "sgd" takes θ − inner_lr·∇θ.
+    """
+
+    policy_apply: Callable
+    policy_tx: optax.GradientTransformation
+    fuse: Callable[[MetaParams, jax.Array], jax.Array]
+    beta: float
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip: float = 0.2
+    ent_coef: float = 0.0
+    inner: str = "adam"
+    inner_lr: float = 3e-4
+
+
+def normalize_intrinsic(f: jax.Array) -> jax.Array:
+    """Eq. 16: r_int = f / max(|mean over the batch of f|, 1). [T, E] -> [T, E]."""
+    return f / jnp.maximum(jnp.abs(jnp.mean(f)), 1.0)
+
+
+def intrinsic_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
+    """Normalised fused intrinsic reward r_int(α), [T, E]."""
+    return normalize_intrinsic(spec.fuse(meta_params, batch.intrinsic_input))
+
+
+def total_advantage(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
+    """GAE of r_total = r_ext + β·r_int(α) (eq. 12) under the total-reward critic. [T, E]."""
+    r_total = batch.reward + spec.beta * intrinsic_reward(meta_params, batch, spec)
+    gae = jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)
+    return gae(
+        r_total,
+        batch.value,
+        batch.next_value,
+        batch.termination,
+        batch.truncation,
+        spec.gamma,
+        spec.lam,
+    )
+
+
+def _flat(x: jax.Array) -> jax.Array:
+    return x.reshape((-1,) + x.shape[2:])
+
+
+def inner_step(
+    policy: PolicyState, batch: MetaBatch, idx: jax.Array, advantage: jax.Array, spec: MetaSpec
+) -> Any:
+    """θ̃ = one policy step on the total-reward PPO loss of minibatch idx [M] (eq. 6)."""
+    obs, action, log_prob = (_flat(x)[idx] for x in (batch.obs, batch.action, batch.log_prob))
+    adv = ppo.standardize(_flat(advantage)[idx])
+
+    def loss(params):
+        return ppo.policy_loss(
+            params, spec.policy_apply, obs, action, log_prob, adv, spec.clip, spec.ent_coef
+        )[0]
+
+    grads = jax.grad(loss)(policy.params)
+    if spec.inner == "adam":
+        updates, _ = spec.policy_tx.update(grads, policy.opt_state, policy.params)
+    elif spec.inner == "sgd":
+        updates = jax.tree.map(lambda g: -spec.inner_lr * g, grads)
+    else:
+        raise ValueError(f"inner must be 'adam' or 'sgd', got {spec.inner!r}")
+    return optax.apply_updates(policy.params, updates)
+
+
+def meta_objective(
+    meta_params: MetaParams,
+    policy: PolicyState,
+    batch: MetaBatch,
+    idx: jax.Array,
+    spec: MetaSpec,
+) -> jax.Array:
+    """J(α): extrinsic clipped surrogate at θ̃(α) on minibatch idx [M] (eq. 7–8). -> [].
+
+    The ratio is taken against the behaviour policy; the extrinsic advantage is standardised
+    over the minibatch. To be maximised: `jax.grad(meta_objective)(alpha, ...)` is ∇_α J.
+    """
+    advantage = total_advantage(meta_params, batch, spec)
+    params_tilde = inner_step(policy, batch, idx, advantage, spec)
+    obs, action, log_prob = (_flat(x)[idx] for x in (batch.obs, batch.action, batch.log_prob))
+    ext_adv = ppo.standardize(jax.lax.stop_gradient(_flat(batch.ext_advantage)[idx]))
+    new_log_prob, _ = ppo.policy_log_prob(spec.policy_apply, params_tilde, obs, action)
+    return ppo.clipped_surrogate(new_log_prob, log_prob, ext_adv, spec.clip)
+
+
+def make_meta_optimizer(lr: float, total_updates: int) -> optax.GradientTransformation:
+    """Adam on the meta-parameters, lr decaying linearly to 0 over the run (App. D)."""
+    return optax.adam(optax.linear_schedule(lr, 0.0, max(int(total_updates), 1)))
+
+
+def meta_step(
+    meta_params: MetaParams,
+    meta_opt_state: Any,
+    policy: PolicyState,
+    batch: MetaBatch,
+    idx: jax.Array,
+    spec: MetaSpec,
+    meta_tx: optax.GradientTransformation,
+) -> tuple[MetaParams, Any, dict]:
+    """α ← α + δ_α ∇_α J (Adam ascent). A non-finite gradient skips the step and is counted."""
+    objective, grads = jax.value_and_grad(meta_objective)(meta_params, policy, batch, idx, spec)
+    finite = jnp.all(
+        jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)])
+    )
+    safe = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
+    updates, new_opt_state = meta_tx.update(jax.tree.map(jnp.negative, safe), meta_opt_state)
+    new_params = optax.apply_updates(meta_params, updates)
+    keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+    metrics = {
+        "meta/objective": objective,
+        "meta/grad_norm": optax.global_norm(safe),
+        "meta/skipped": 1.0 - finite.astype(jnp.float32),
+    }
+    return (
+        jax.tree.map(keep, new_params, meta_params),
+        jax.tree.map(keep, new_opt_state, meta_opt_state),
+        metrics,
+    )

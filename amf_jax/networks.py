@@ -1,0 +1,77 @@
+"""Policy and critics (paper App. D): MLPs of two hidden layers of 64 with tanh.
+
+Each network is a `Network(init, apply)` pair of pure functions over a flax params pytree.
+"""
+
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+Params = Any
+
+
+class Network(NamedTuple):
+    """A pure network: `init(key) -> params`, `apply(params, x) -> outputs`."""
+
+    init: Callable[[jax.Array], Params]
+    apply: Callable[..., Any]
+
+
+class MLP(nn.Module):
+    """Dense layers with tanh between them and a linear output layer."""
+
+    hidden: Sequence[int]
+    out: int
+    out_scale: float = 1.0
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = jnp.tanh(nn.Dense(width, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)))(x))
+        return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
+
+
+class _GaussianPolicy(nn.Module):
+    action_size: int
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        mean = MLP(self.hidden, self.action_size, out_scale=0.01)(obs)
+        log_std = self.param("log_std", nn.initializers.zeros, (self.action_size,))
+        return mean, jnp.broadcast_to(log_std, mean.shape)
+
+
+def make_policy(obs_size: int, action_size: int, hidden: Sequence[int] = (64, 64)) -> Network:
+    """Gaussian policy with a state-independent log-std initialised to 0 (DESIGN.md §1.4).
+
+    `apply(params, obs [..., O]) -> (mean [..., A], log_std [..., A])`.
+    """
+    module = _GaussianPolicy(action_size, tuple(hidden))
+    return Network(
+        init=lambda key: module.init(key, jnp.zeros((obs_size,))),
+        apply=module.apply,
+    )
+
+
+def make_value(obs_size: int, hidden: Sequence[int] = (64, 64)) -> Network:
+    """State-value critic. `apply(params, obs [..., O]) -> [...]`."""
+    module = MLP(tuple(hidden), 1)
+    return Network(
+        init=lambda key: module.init(key, jnp.zeros((obs_size,))),
+        apply=lambda params, obs: module.apply(params, obs)[..., 0],
+    )
+
+
+def gaussian_log_prob(mean: jax.Array, log_std: jax.Array, x: jax.Array) -> jax.Array:
+    """log N(x; mean, diag(exp(log_std)^2)) summed over the last axis. [..., A] -> [...]."""
+    z = (x - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi), axis=-1)
+
+
+def gaussian_entropy(log_std: jax.Array) -> jax.Array:
+    """Entropy of a diagonal Gaussian. [..., A] -> [...]."""
+    return jnp.sum(log_std + 0.5 * jnp.log(2.0 * jnp.pi * jnp.e), axis=-1)

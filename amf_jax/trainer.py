@@ -1,0 +1,390 @@
+"""The AMF trainer (Algorithm 1, DESIGN.md §1): pure `init`, `iteration` and `train`.
+
+One iteration = model phase (trust-region ensemble update + EM from the replay buffer, keeping
+the 1-step snapshot) -> rollout phase (num_envs × unroll_length steps of the vmapped delayed
+env, pushed into the buffer) -> intrinsic phase (r^j of eq. 15) -> PPO phase with the α
+meta-step in the same minibatch loop, and the extrinsic critic V_ζ.
+
+The replay warm-up (`warmup_batches` rollouts of the initial policy, App. D's B = 40) runs as the
+first iterations of the same program, with the model and learning phases switched off by
+`lax.cond`, so the physics is compiled once; those steps don't count in `env_steps`. Under
+`jax.vmap` over seeds the cond becomes a select, so warm-up iterations then cost a full
+iteration each (≈ 40 / (40 + num_iterations) of the run).
+"""
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from amf_jax import config as config_lib
+from amf_jax import envs, intrinsic, meta, networks, ppo, replay, running_stats
+
+EPISODE_WINDOW = 100  # the paper reports the mean of the last 100 finished episodes
+
+
+class Learner(NamedTuple):
+    params: Any
+    opt_state: Any
+
+
+class EpisodeStats(NamedTuple):
+    """Ring of the last EPISODE_WINDOW undelayed episode returns and lengths; count: all seen."""
+
+    returns: jax.Array
+    lengths: jax.Array
+    count: jax.Array
+
+
+class TrainState(NamedTuple):
+    policy: meta.PolicyState
+    value: Learner
+    ext_value: Learner
+    meta_opt_state: Any
+    intrinsic: Any
+    obs_stats: running_stats.RunningStats
+    replay: replay.ReplayState
+    env_state: Any
+    episodes: EpisodeStats
+    key: jax.Array
+    iteration: jax.Array
+    env_steps: jax.Array
+
+
+class _Learners(NamedTuple):
+    policy: Any
+    value: Any
+    ext_value: Any
+    meta_opt_state: Any
+    intrinsic: Any
+
+
+class Trajectory(NamedTuple):
+    """One rollout, time-major [T, E, ...]. obs is normalised as the policy saw it."""
+
+    obs: jax.Array
+    raw_obs: jax.Array
+    action: jax.Array
+    env_action: jax.Array
+    log_prob: jax.Array
+    reward: jax.Array
+    termination: jax.Array
+    truncation: jax.Array
+    raw_next_obs: jax.Array
+    extrinsic: jax.Array
+    episode_return: jax.Array
+    episode_length: jax.Array
+    done: jax.Array
+
+
+class Trainer(NamedTuple):
+    """Pure functions of a trainer. `collect` runs the model and rollout phases and returns the
+    iteration's `meta.MetaBatch`, for calling `meta.meta_objective` by hand (README)."""
+
+    init: Callable[[jax.Array], TrainState]
+    iteration: Callable[[TrainState], tuple[TrainState, dict]]
+    train: Callable[[jax.Array], tuple[TrainState, dict]]
+    collect: Callable[[TrainState], tuple[TrainState, meta.MetaBatch]]
+    meta_spec: meta.MetaSpec
+    config: config_lib.TrainConfig
+    total_iterations: int
+
+
+def _push_episodes(stats: EpisodeStats, traj: Trajectory) -> EpisodeStats:
+    done = traj.done.reshape(-1)
+    pos = stats.count + jnp.cumsum(done.astype(jnp.int32)) - 1
+    idx = jnp.where(done > 0, pos % EPISODE_WINDOW, EPISODE_WINDOW)  # out of range -> dropped
+    return EpisodeStats(
+        returns=stats.returns.at[idx].set(traj.episode_return.reshape(-1), mode="drop"),
+        lengths=stats.lengths.at[idx].set(traj.episode_length.reshape(-1), mode="drop"),
+        count=stats.count + jnp.sum(done).astype(jnp.int32),
+    )
+
+
+def _episode_metrics(stats: EpisodeStats) -> dict:
+    filled = jnp.arange(EPISODE_WINDOW) < stats.count
+    n = jnp.sum(filled)
+    mean = lambda x: jnp.where(n > 0, jnp.sum(jnp.where(filled, x, 0.0)) / n, jnp.nan)  # noqa: E731
+    return {
+        "episode_return": mean(stats.returns),
+        "episode_length": mean(stats.lengths),
+        "episodes": stats.count.astype(jnp.float32),
+    }
+
+
+def _zeros_like_shapes(shapes) -> Any:
+    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+
+def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
+    """Wire a validated config into pure trainer functions (vmappable over seeds)."""
+    cfg = config_lib.validate(cfg)
+    env = envs.make_env(
+        cfg.env.name,
+        delay=cfg.env.delay,
+        episode_length=cfg.env.episode_length,
+        solver_iterations=cfg.env.solver_iterations,
+        ls_iterations=cfg.env.ls_iterations,
+    )
+    obs_size, act_size = env.observation_size, env.action_size
+    pcfg = cfg.ppo
+    batch = cfg.batch_size
+    num_minibatches = batch // pcfg.minibatch_size
+    updates_per_iter = pcfg.epochs * num_minibatches
+    total_updates = cfg.num_iterations * updates_per_iter
+    total_iterations = cfg.warmup_batches + cfg.num_iterations
+
+    policy_net = networks.make_policy(obs_size, act_size, pcfg.hidden)
+    value_net = networks.make_value(obs_size, pcfg.hidden)
+    policy_tx = ppo.make_optimizer(pcfg.policy_lr, pcfg.max_grad_norm, total_updates)
+    value_tx = ppo.make_optimizer(pcfg.policy_lr, pcfg.max_grad_norm, total_updates)
+    ext_value_tx = ppo.make_optimizer(pcfg.ext_value_lr, pcfg.max_grad_norm, total_updates)
+    meta_tx = meta.make_meta_optimizer(cfg.env.alpha_lr, total_updates)
+    module = intrinsic.make(cfg, obs_size, act_size)
+    beta = cfg.env.beta if cfg.method.name != "ppo" else 0.0
+    spec = meta.MetaSpec(
+        policy_apply=policy_net.apply,
+        policy_tx=policy_tx,
+        fuse=module.fuse,
+        beta=beta,
+        gamma=pcfg.gamma,
+        lam=pcfg.gae_lambda,
+        clip=pcfg.clip,
+        ent_coef=pcfg.ent_coef,
+        inner=cfg.method.meta_inner,
+        inner_lr=pcfg.policy_lr,
+    )
+    vmapped_gae = jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)
+
+    def init(key: jax.Array) -> TrainState:
+        k_env, k_pi, k_v, k_ext, k_intr, key = jax.random.split(key, 6)
+        policy_params = policy_net.init(k_pi)
+        value_params = value_net.init(k_v)
+        ext_params = value_net.init(k_ext)
+        intr_state = module.init(k_intr)
+        env_state = jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs))
+        return TrainState(
+            policy=meta.PolicyState(policy_params, policy_tx.init(policy_params)),
+            value=Learner(value_params, value_tx.init(value_params)),
+            ext_value=Learner(ext_params, ext_value_tx.init(ext_params)),
+            meta_opt_state=meta_tx.init(module.meta_params(intr_state)),
+            intrinsic=intr_state,
+            obs_stats=running_stats.init(obs_size),
+            replay=replay.init(cfg.replay_capacity, obs_size, act_size),
+            env_state=env_state,
+            episodes=EpisodeStats(
+                jnp.zeros(EPISODE_WINDOW), jnp.zeros(EPISODE_WINDOW), jnp.zeros((), jnp.int32)
+            ),
+            key=key,
+            iteration=jnp.zeros((), jnp.int32),
+            env_steps=jnp.zeros((), jnp.int32),
+        )
+
+    def model_phase(state: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+        intr, metrics = module.update(state.intrinsic, state.replay, state.obs_stats, key)
+        return state._replace(intrinsic=intr), metrics
+
+    def rollout_phase(state: TrainState, key: jax.Array) -> tuple[TrainState, Trajectory]:
+        key_reset, key_steps = jax.random.split(key)
+        env_state = envs.refresh_reset_pool(env, state.env_state, key_reset)
+        params, stats = state.policy.params, state.obs_stats
+
+        def step(env_state, key_t):
+            raw_obs = env_state.obs
+            obs = running_stats.normalize(stats, raw_obs)
+            mean, log_std = policy_net.apply(params, obs)
+            action = mean + jnp.exp(log_std) * jax.random.normal(key_t, mean.shape)
+            env_action = jnp.clip(action, -1.0, 1.0)
+            nxt = jax.vmap(env.step)(env_state, env_action)
+            trunc = nxt.info["truncation"]
+            traj = Trajectory(
+                obs=obs,
+                raw_obs=raw_obs,
+                action=action,
+                env_action=env_action,
+                log_prob=networks.gaussian_log_prob(mean, log_std, action),
+                reward=nxt.reward,
+                termination=nxt.done * (1.0 - trunc),
+                truncation=trunc,
+                raw_next_obs=nxt.info["terminal/obs"],
+                extrinsic=nxt.info["delay/reward"],
+                episode_return=nxt.info["episode/return"],
+                episode_length=nxt.info["episode/length"],
+                done=nxt.done,
+            )
+            return nxt, traj
+
+        keys = jax.random.split(key_steps, cfg.unroll_length)
+        env_state, traj = jax.lax.scan(step, env_state, keys)
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+        buffer = replay.push(
+            state.replay,
+            replay.Transitions(flat(traj.raw_obs), flat(traj.env_action), flat(traj.raw_next_obs)),
+        )
+        return (
+            state._replace(
+                env_state=env_state, replay=buffer, episodes=_push_episodes(state.episodes, traj)
+            ),
+            traj,
+        )
+
+    def make_batch(state: TrainState, traj: Trajectory) -> meta.MetaBatch:
+        stats = state.obs_stats
+        next_obs = running_stats.normalize(stats, traj.raw_next_obs)
+        v = value_net.apply(state.value.params, traj.obs)
+        v_next = value_net.apply(state.value.params, next_obs)
+        ve = value_net.apply(state.ext_value.params, traj.obs)
+        ve_next = value_net.apply(state.ext_value.params, next_obs)
+        ext_adv = vmapped_gae(
+            traj.reward, ve, ve_next, traj.termination, traj.truncation, pcfg.gamma, pcfg.gae_lambda
+        )
+        return meta.MetaBatch(
+            obs=traj.obs,
+            action=traj.action,
+            log_prob=traj.log_prob,
+            reward=traj.reward,
+            termination=traj.termination,
+            truncation=traj.truncation,
+            value=v,
+            next_value=v_next,
+            ext_advantage=ext_adv,
+            intrinsic_input=module.reward_input(state.intrinsic, traj, stats),
+        ), ve
+
+    def minibatch_step(state: TrainState, idx, mb: meta.MetaBatch, adv, v_target, ext_target, ve):
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])[idx]  # noqa: E731
+        metrics = {}
+        if module.learns_meta:
+            mp, mopt, metrics = meta.meta_step(
+                module.meta_params(state.intrinsic),
+                state.meta_opt_state,
+                state.policy,
+                mb,
+                idx,
+                spec,
+                meta_tx,
+            )
+            state = state._replace(
+                intrinsic=module.with_meta_params(state.intrinsic, mp), meta_opt_state=mopt
+            )
+        obs = flat(mb.obs)
+        (_, pi_metrics), g = jax.value_and_grad(ppo.policy_loss, has_aux=True)(
+            state.policy.params,
+            policy_net.apply,
+            obs,
+            flat(mb.action),
+            flat(mb.log_prob),
+            ppo.standardize(flat(adv)),
+            pcfg.clip,
+            pcfg.ent_coef,
+        )
+        policy = _apply(policy_tx, state.policy, g)
+        v_loss, g = jax.value_and_grad(ppo.value_loss)(
+            state.value.params, value_net.apply, obs, flat(v_target), flat(mb.value),
+            pcfg.clip, pcfg.value_coef,
+        )
+        value = _apply(value_tx, state.value, g)
+        e_loss, g = jax.value_and_grad(ppo.value_loss)(
+            state.ext_value.params, value_net.apply, obs, flat(ext_target), flat(ve),
+            pcfg.clip, pcfg.value_coef,
+        )
+        ext_value = _apply(ext_value_tx, state.ext_value, g)
+        metrics = {**metrics, **pi_metrics, "ppo/value_loss": v_loss, "ext/value_loss": e_loss}
+        return state._replace(policy=policy, value=value, ext_value=ext_value), metrics
+
+    def learn_phase(state: TrainState, traj: Trajectory, key: jax.Array):
+        mb, ve = make_batch(state, traj)
+        alpha0 = module.meta_params(state.intrinsic)
+        f = spec.fuse(alpha0, mb.intrinsic_input)
+        r_int = meta.normalize_intrinsic(f)
+        adv = meta.total_advantage(alpha0, mb, spec)
+        v_target = adv + mb.value
+        ext_target = mb.ext_advantage + ve
+        idx = ppo.minibatch_indices(key, batch, pcfg.minibatch_size, pcfg.epochs)
+        # Only what the minibatch loop changes is carried, not the replay buffer.
+        learners = _Learners(
+            state.policy, state.value, state.ext_value, state.meta_opt_state, state.intrinsic
+        )
+
+        def body(learners, i):
+            s = state._replace(**learners._asdict())
+            s, m = minibatch_step(s, i, mb, adv, v_target, ext_target, ve)
+            return _Learners(s.policy, s.value, s.ext_value, s.meta_opt_state, s.intrinsic), m
+
+        learners, mb_metrics = jax.lax.scan(body, learners, idx)
+        state = state._replace(**learners._asdict())
+        metrics = jax.tree.map(jnp.mean, mb_metrics)
+        if "meta/skipped" in mb_metrics:
+            metrics["meta/skipped"] = jnp.sum(mb_metrics["meta/skipped"])
+        metrics.update(
+            {
+                "intrinsic/fused_mean": jnp.mean(f),
+                "intrinsic/fused_std": jnp.std(f),
+                "intrinsic/reward_mean": jnp.mean(r_int),
+                "intrinsic/reward_std": jnp.std(r_int),
+                "intrinsic/input_mean": jnp.mean(mb.intrinsic_input, axis=(1, 2)),
+                "ppo/total_reward_mean": jnp.mean(mb.reward + beta * r_int),
+            }
+        )
+        return state, metrics
+
+    def iteration(state: TrainState) -> tuple[TrainState, dict]:
+        key_model, key_roll, key_ppo, key = jax.random.split(state.key, 4)
+        state = state._replace(key=key)
+        warm = state.iteration < cfg.warmup_batches
+
+        def skip_model(s, k):
+            shapes = jax.eval_shape(model_phase, s, k)[1]
+            return s, _zeros_like_shapes(shapes)
+
+        state, model_metrics = jax.lax.cond(warm, skip_model, model_phase, state, key_model)
+        state, traj = rollout_phase(state, key_roll)
+
+        def skip_learn(s, t, k):
+            shapes = jax.eval_shape(learn_phase, s, t, k)[1]
+            return s, _zeros_like_shapes(shapes)
+
+        state, learn_metrics = jax.lax.cond(warm, skip_learn, learn_phase, state, traj, key_ppo)
+        state = state._replace(
+            obs_stats=running_stats.update(state.obs_stats, traj.raw_obs.reshape(-1, obs_size)),
+            iteration=state.iteration + 1,
+            env_steps=state.env_steps + jnp.where(warm, 0, batch).astype(jnp.int32),
+        )
+        metrics = {
+            **model_metrics,
+            **learn_metrics,
+            **_episode_metrics(state.episodes),
+            "env_steps": state.env_steps,
+            "iteration": state.iteration,
+            "warmup": warm.astype(jnp.float32),
+            "rollout/extrinsic_mean": jnp.mean(traj.extrinsic),
+            "amf/alpha": jnp.asarray(module.meta_params(state.intrinsic), jnp.float32),
+        }
+        if hasattr(state.intrinsic, "q"):
+            metrics["amf/q"] = state.intrinsic.q
+        return state, metrics
+
+    def train(key: jax.Array) -> tuple[TrainState, dict]:
+        state = init(key)
+        return jax.lax.scan(lambda s, _: iteration(s), state, None, length=total_iterations)
+
+    def collect(state: TrainState) -> tuple[TrainState, meta.MetaBatch]:
+        key_model, key_roll, key = jax.random.split(state.key, 3)
+        state, _ = model_phase(state._replace(key=key), key_model)
+        state, traj = rollout_phase(state, key_roll)
+        return state, make_batch(state, traj)[0]
+
+    return Trainer(init, iteration, train, collect, spec, cfg, total_iterations)
+
+
+def _apply(tx: optax.GradientTransformation, learner, grads):
+    updates, opt_state = tx.update(grads, learner.opt_state, learner.params)
+    return learner._replace(params=optax.apply_updates(learner.params, updates), opt_state=opt_state)
+
+
+def default_config(**overrides) -> config_lib.TrainConfig:
+    """A TrainConfig with dataclasses.replace-style top-level overrides."""
+    return dataclasses.replace(config_lib.TrainConfig(), **overrides)

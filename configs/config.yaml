@@ -1,0 +1,30 @@
+# amf_jax main config. `python -m amf_jax.train env=ant method=amf preset=smoke seed=3 ...`
+# Group choices: env (hopper, walker2d, ant, halfcheetah, humanoid, inverted_pendulum),
+# method (amf, ppo), preset (paper, smoke). The preset is applied after this file.
+defaults:
+  - _self_
+  - env: hopper
+  - method: amf
+  - preset: paper
+
+seed: 0
+total_steps: ${env.budget}   # training env steps; the replay warm-up is extra (App. D)
+num_envs: 16                 # num_envs * unroll_length = the PPO batch L (2048 in the paper)
+unroll_length: 128
+run_dir: runs/${env.name}_${method.name}_s${seed}
+replay_capacity: 1100000     # App. D: 1.1M, FIFO
+warmup_batches: 40           # App. D: B = 40 batches of the initial policy before training
+log_every: 5                 # iterations per jitted chunk (rounded down to divide the total)
+
+ppo:                         # App. D
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip: 0.2
+  value_coef: 0.5
+  ent_coef: 0.0
+  policy_lr: 0.0003          # also the total-reward critic's
+  ext_value_lr: 0.0001       # extrinsic critic V_zeta
+  epochs: 10                 # N
+  minibatch_size: 64         # L_mini
+  max_grad_norm: 0.5
+  hidden: [64, 64]
