@@ -166,7 +166,7 @@ def meta_step(
     keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
     metrics = {
         "meta/objective": objective,
-        "meta/grad_norm": optax.global_norm(safe),
+        "meta/grad_norm": optax.tree.norm(safe),
         "meta/skipped": 1.0 - finite.astype(jnp.float32),
     }
     return (

@@ -1,0 +1,95 @@
+"""The α meta-gradient against central finite differences of the meta-objective (float64)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from amf_jax import fusion, meta, networks, ppo
+
+
+@pytest.fixture
+def x64():
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", False)
+
+
+def _problem(inner: str, seed: int = 0):
+    t, e, o, a, k = 16, 4, 3, 2, 2
+    rng = np.random.default_rng(seed)
+    net = networks.make_policy(o, a, (8, 8))
+    params = jax.tree.map(lambda p: jnp.asarray(p, jnp.float64), net.init(jax.random.PRNGKey(seed)))
+    tx = ppo.make_optimizer(3e-3, 0.5, 1000)
+    opt_state = tx.init(params)
+    for _ in range(3):  # give Adam non-trivial moments, as mid-training
+        g = jax.tree.map(lambda p: jnp.asarray(rng.normal(size=p.shape) * 0.1), params)
+        _, opt_state = tx.update(g, opt_state, params)
+    obs = jnp.asarray(rng.normal(size=(t, e, o)))
+    mean, log_std = net.apply(params, obs)
+    action = mean + jnp.exp(log_std) * jnp.asarray(rng.normal(size=(t, e, a)))
+    batch = meta.MetaBatch(
+        obs=obs,
+        action=action,
+        log_prob=networks.gaussian_log_prob(mean, log_std, action),
+        reward=jnp.asarray((rng.random((t, e)) < 0.1) * rng.normal(size=(t, e)) * 5.0),
+        termination=jnp.asarray((rng.random((t, e)) < 0.05).astype(np.float64)),
+        truncation=jnp.zeros((t, e)).at[t // 2, 0].set(1.0),
+        value=jnp.asarray(rng.normal(size=(t, e))),
+        next_value=jnp.asarray(rng.normal(size=(t, e))),
+        ext_advantage=jnp.asarray(rng.normal(size=(t, e))),
+        intrinsic_input=jnp.asarray(rng.normal(size=(k, t, e)) * 2.0),
+    )
+    spec = meta.MetaSpec(
+        policy_apply=net.apply,
+        policy_tx=tx,
+        fuse=lambda alpha, r: fusion.alpha_fuse(r, alpha, axis=0),
+        beta=0.5,
+        inner=inner,
+        inner_lr=0.05,
+    )
+    idx = jnp.asarray(rng.permutation(t * e)[:16])
+    policy = meta.PolicyState(params, opt_state)
+    return policy, batch, idx, spec
+
+
+@pytest.mark.parametrize("inner", ["adam", "sgd"])
+@pytest.mark.parametrize("alpha", [0.0, 1.0, 0.7, -2.5, 4.0])
+def test_meta_gradient_matches_central_finite_differences(x64, inner, alpha):
+    policy, batch, idx, spec = _problem(inner)
+    f = lambda a: meta.meta_objective(a, policy, batch, idx, spec)  # noqa: E731
+    grad = float(jax.jit(jax.grad(f))(jnp.asarray(alpha)))
+    h = 1e-5
+    fd = (float(f(jnp.asarray(alpha + h))) - float(f(jnp.asarray(alpha - h)))) / (2 * h)
+    assert np.isfinite(grad)
+    assert abs(grad) > 1e-9, "the meta-gradient should not vanish on this problem"
+    assert grad == pytest.approx(fd, rel=1e-4, abs=1e-10)
+
+
+def test_meta_objective_depends_on_alpha_only_through_the_inner_step(x64):
+    policy, batch, idx, spec = _problem("sgd")
+    # With β = 0 the total reward has no intrinsic part, so J does not depend on α.
+    spec0 = meta.MetaSpec(**{**spec.__dict__, "beta": 0.0})
+    g = jax.grad(meta.meta_objective)(jnp.asarray(0.3), policy, batch, idx, spec0)
+    assert float(g) == 0.0
+
+
+def test_normalisation_eq16():
+    f = jnp.array([[0.5, -0.1], [0.2, 0.0]])
+    np.testing.assert_allclose(meta.normalize_intrinsic(f), f)  # |mean| < 1: unchanged
+    g = f + 3.0
+    np.testing.assert_allclose(meta.normalize_intrinsic(g), g / np.abs(np.mean(g)), rtol=1e-6)
+
+
+def test_meta_step_ascends_and_skips_non_finite(x64):
+    policy, batch, idx, spec = _problem("sgd")
+    tx = meta.make_meta_optimizer(0.01, 100)
+    alpha = jnp.asarray(0.0)
+    new, _, m = meta.meta_step(alpha, tx.init(alpha), policy, batch, idx, spec, tx)
+    g = jax.grad(meta.meta_objective)(alpha, policy, batch, idx, spec)
+    # Adam's first step is lr·sign(g) upward.
+    assert float(new) == pytest.approx(0.01 * np.sign(float(g)), rel=1e-3)
+    assert float(m["meta/skipped"]) == 0.0
+    bad = batch._replace(intrinsic_input=batch.intrinsic_input.at[0, 0, 0].set(jnp.nan))
+    new, _, m = meta.meta_step(alpha, tx.init(alpha), policy, bad, idx, spec, tx)
+    assert float(new) == 0.0 and float(m["meta/skipped"]) == 1.0
