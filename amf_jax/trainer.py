@@ -80,6 +80,18 @@ class Trajectory(NamedTuple):
     done: jax.Array
 
 
+class Phases(NamedTuple):
+    """The phases of one iteration, for benchmarks and tests.
+
+    model(state, key) -> (state, metrics); rollout(state, key) -> (state, Trajectory);
+    learn(state, traj, key) -> (state, metrics): intrinsic reward, PPO with the meta-step.
+    """
+
+    model: Callable
+    rollout: Callable
+    learn: Callable
+
+
 class Trainer(NamedTuple):
     """Pure functions of a trainer. `collect` runs the model and rollout phases and returns the
     iteration's `meta.MetaBatch`, for calling `meta.meta_objective` by hand (README)."""
@@ -91,6 +103,7 @@ class Trainer(NamedTuple):
     meta_spec: meta.MetaSpec
     config: config_lib.TrainConfig
     total_iterations: int
+    phases: Phases
 
 
 def _push_episodes(stats: EpisodeStats, traj: Trajectory) -> EpisodeStats:
@@ -377,7 +390,8 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
         state, traj = rollout_phase(state, key_roll)
         return state, make_batch(state, traj)[0]
 
-    return Trainer(init, iteration, train, collect, spec, cfg, total_iterations)
+    phases = Phases(model_phase, rollout_phase, learn_phase)
+    return Trainer(init, iteration, train, collect, spec, cfg, total_iterations, phases)
 
 
 def _apply(tx: optax.GradientTransformation, learner, grads):
