@@ -1,0 +1,255 @@
+"""Delayed-reward MuJoCo environments (MJX physics through ``brax.envs``), paper §4.1.
+
+``make_env(name, delay=40, ...)`` returns ONE environment; callers batch it with
+``jax.vmap(env.reset)(keys)`` and ``jax.vmap(env.step)(state, action)``. The wrapper
+stack, innermost first:
+
+1. the brax env on ``backend='mjx'`` with the MJX Newton solver set to
+   ``solver_iterations`` / ``ls_iterations`` (default 1 / 4 for all six envs, DESIGN.md §5;
+   brax's own hopper and walker2d use 4 / 50),
+2. ``EpisodeWrapper``: time limit, truncation flag, undelayed episode return and length,
+3. ``DelayedRewardWrapper``: the sparse setting of the paper (Δ = ``delay``),
+4. ``AutoResetWrapper``: records the true next observation, then swaps in a cached fresh
+   reset state on done steps.
+
+Info keys, all present from ``reset`` on with fixed shapes and dtypes (float32 for rewards
+and flags, int32 for counts), so a ``lax.scan`` rollout has a fixed carry:
+
+- ``"truncation"`` [] f32: 1 on the step where the time limit ended the episode and the
+  env did not terminate on its own, else 0. ``state.done`` is 1 on every last step.
+- ``"episode/return"`` [] f32, ``"episode/length"`` [] i32: undelayed return and length of
+  the episode up to and including this step; on a done step the finished episode's totals,
+  the next step starts again from 0.
+- ``"delay/reward"`` [] f32: the undelayed extrinsic reward r_t of this step.
+- ``"delay/acc"`` [] f32, ``"delay/count"`` [] i32: accumulator and steps since the last
+  release, *after* this step (both 0 on a release step).
+- ``"terminal/obs"`` [O] f32: the true next observation s_{t+1} of this step, before any
+  auto-reset. Equal to ``state.obs`` except on done steps, where ``state.obs`` is already
+  the first observation of the next episode.
+- ``"reset/pipeline_state"``, ``"reset/obs"``: the cached reset state (see below).
+
+``state.reward`` is the delayed reward: with Δ > 0, the sum of r since the last release on
+the Δ-th step since that release or on the episode's last step, and 0 otherwise; with
+Δ = 0 it equals r_t. Δ = 0 uses the same wrappers and the same reset keys, so Δ = 0 and
+Δ = 40 give identical observations and dones for the same keys and actions.
+
+Fresh resets (DESIGN.md "Decisions already taken"). Brax's ``AutoResetWrapper`` keeps the
+first state of each env forever, so every episode of a run would restart from one of
+``num_envs`` start states. Calling the physics reset inside ``step`` under ``vmap`` would
+run it for every env on every step (``jnp.where`` evaluates both branches). Instead each
+env caches one reset state in ``info`` and ``step`` only selects it on done steps (a
+``jnp.where`` per leaf, no physics). ``refresh_reset_pool(env, state, key)`` redraws the
+cache of a whole batch with fresh keys: one vmapped physics reset per env, called by the
+trainer once per iteration. Within an iteration an env that finishes several episodes
+restarts them all from the same cached state; across iterations the start states are
+fresh. ``reset(key)`` fills the cache from a split of ``key``, so the first episode and
+the first cached reset differ.
+"""
+
+import jax
+import jax.numpy as jnp
+from brax import envs as brax_envs
+from brax.envs.base import Env, State, Wrapper
+
+# Our names -> brax registry names (``brax.envs._envs``).
+_BRAX_NAMES = {
+    "hopper": "hopper",
+    "walker2d": "walker2d",
+    "ant": "ant",
+    "halfcheetah": "halfcheetah",
+    "humanoid": "humanoid",
+    "inverted_pendulum": "inverted_pendulum",
+}
+ENV_NAMES = tuple(_BRAX_NAMES)
+
+_F32 = jnp.float32
+_I32 = jnp.int32
+
+
+class EpisodeWrapper(Wrapper):
+    """Time limit and undelayed episode statistics.
+
+    Adds ``"truncation"``, ``"episode/return"`` and ``"episode/length"``. The statistics of
+    an episode restart on the step after a done step, which the wrapper reads from the
+    incoming ``state.done``.
+    """
+
+    def __init__(self, env: Env, episode_length: int):
+        super().__init__(env)
+        self.episode_length = episode_length
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        info = {
+            **state.info,
+            "truncation": jnp.zeros((), _F32),
+            "episode/return": jnp.zeros((), _F32),
+            "episode/length": jnp.zeros((), _I32),
+        }
+        metrics = {k: jnp.asarray(v, _F32) for k, v in state.metrics.items()}
+        return state.replace(
+            reward=jnp.asarray(state.reward, _F32),
+            done=jnp.zeros((), _F32),
+            metrics=metrics,
+            info=info,
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        new_episode = state.done > 0
+        length_tm1 = jnp.where(new_episode, 0, state.info["episode/length"])
+        return_tm1 = jnp.where(new_episode, 0.0, state.info["episode/return"])
+        nstate = self.env.step(state, action)
+        reward = jnp.asarray(nstate.reward, _F32)
+        terminated = jnp.asarray(nstate.done, _F32)
+        length = length_tm1 + 1
+        out_of_time = (length >= self.episode_length).astype(_F32)
+        info = {
+            **nstate.info,
+            "truncation": out_of_time * (1.0 - terminated),
+            "episode/return": return_tm1 + reward,
+            "episode/length": length,
+        }
+        done = jnp.maximum(terminated, out_of_time)
+        # Some brax metrics are Python floats (weakly typed); a fixed carry needs strong f32.
+        metrics = {k: jnp.asarray(v, _F32) for k, v in nstate.metrics.items()}
+        return nstate.replace(reward=reward, done=done, metrics=metrics, info=info)
+
+
+class DelayedRewardWrapper(Wrapper):
+    """Sparse rewards by delay (paper §4.1, Oh et al. 2018): release every Δ steps or at done.
+
+    acc_t = acc_{t-1} + r_t, n_t = n_{t-1} + 1; release_t = (n_t >= Δ) or done_t;
+    reward_t = acc_t if release_t else 0, and a release sets acc and n back to 0. Because
+    done always releases, nothing carries over into the next episode. Δ = 0 releases on
+    every step (reward_t = r_t).
+    """
+
+    def __init__(self, env: Env, delay: int):
+        super().__init__(env)
+        self.delay = delay
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        info = {
+            **state.info,
+            "delay/reward": jnp.zeros((), _F32),
+            "delay/acc": jnp.zeros((), _F32),
+            "delay/count": jnp.zeros((), _I32),
+        }
+        return state.replace(reward=jnp.zeros((), _F32), info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        nstate = self.env.step(state, action)
+        r_t = nstate.reward
+        acc_t = state.info["delay/acc"] + r_t
+        count_t = state.info["delay/count"] + 1
+        release = (count_t >= self.delay) | (nstate.done > 0)
+        info = {
+            **nstate.info,
+            "delay/reward": r_t,
+            "delay/acc": jnp.where(release, 0.0, acc_t),
+            "delay/count": jnp.where(release, 0, count_t),
+        }
+        return nstate.replace(reward=jnp.where(release, acc_t, 0.0), info=info)
+
+
+class AutoResetWrapper(Wrapper):
+    """Records the true next observation, then restarts done envs from a cached reset.
+
+    ``step`` never calls the physics reset: on done steps it selects the cached
+    ``"reset/pipeline_state"`` / ``"reset/obs"`` leaf by leaf. Refill the cache with
+    ``refresh_reset_pool``. See the module docstring for why.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        key_first, key_cache = jax.random.split(rng)
+        state = self.env.reset(key_first)
+        cached = self.env.unwrapped.reset(key_cache)
+        info = {
+            **state.info,
+            "terminal/obs": state.obs,
+            "reset/pipeline_state": cached.pipeline_state,
+            "reset/obs": cached.obs,
+        }
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        nstate = self.env.step(state, action)
+        done = nstate.done > 0
+        select = lambda cached, x: jnp.where(done, cached, x)
+        pipeline_state = jax.tree.map(
+            select, nstate.info["reset/pipeline_state"], nstate.pipeline_state
+        )
+        obs = jax.tree.map(select, nstate.info["reset/obs"], nstate.obs)
+        info = {**nstate.info, "terminal/obs": nstate.obs}
+        return nstate.replace(pipeline_state=pipeline_state, obs=obs, info=info)
+
+    @property
+    def observation_size(self) -> int:
+        # Shape inference only: brax's property runs an eager (uncompiled) physics reset.
+        obs = jax.eval_shape(self.unwrapped.reset, jax.random.PRNGKey(0)).obs
+        return obs.shape[-1]
+
+
+def refresh_reset_pool(env: Env, state: State, key: jax.Array) -> State:
+    """Draws a fresh cached reset state for every env of a batch.
+
+    Args:
+      env: an env from ``make_env``.
+      state: batched env state, every leaf with leading axis [N].
+      key: PRNG key; split into N keys, one physics reset per env.
+
+    Returns:
+      ``state`` with ``"reset/pipeline_state"`` and ``"reset/obs"`` replaced; the current
+      episodes are untouched and done envs restart from the new states from the next done
+      step on.
+    """
+    num_envs = state.info["reset/obs"].shape[0]
+    fresh = jax.vmap(env.unwrapped.reset)(jax.random.split(key, num_envs))
+    info = {**state.info, "reset/pipeline_state": fresh.pipeline_state, "reset/obs": fresh.obs}
+    return state.replace(info=info)
+
+
+def make_env(
+    name: str,
+    delay: int = 40,
+    episode_length: int = 1000,
+    solver_iterations: int = 1,
+    ls_iterations: int = 4,
+) -> Env:
+    """Builds one delayed-reward MJX environment (unbatched; vmap its reset and step).
+
+    Args:
+      name: one of ``ENV_NAMES``.
+      delay: Δ, steps between reward releases; 0 gives the dense reward.
+      episode_length: time limit T in env steps (truncation at step T).
+      solver_iterations: MJX Newton solver iterations (``opt.iterations``).
+      ls_iterations: MJX line-search iterations (``opt.ls_iterations``).
+
+    Returns:
+      The wrapped env: brax env -> EpisodeWrapper -> DelayedRewardWrapper ->
+      AutoResetWrapper.
+
+    Raises:
+      ValueError: unknown name, ``delay < 0``, ``episode_length < 1`` or solver
+        iterations < 1.
+    """
+    if name not in _BRAX_NAMES:
+        raise ValueError(f"unknown env {name!r}; valid names: {', '.join(ENV_NAMES)}")
+    if delay < 0:
+        raise ValueError(f"delay must be >= 0, got {delay}")
+    if episode_length < 1:
+        raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+    if solver_iterations < 1 or ls_iterations < 1:
+        raise ValueError(
+            f"solver_iterations and ls_iterations must be >= 1, got "
+            f"{solver_iterations} and {ls_iterations}"
+        )
+    env = brax_envs.get_environment(_BRAX_NAMES[name], backend="mjx")
+    # The MJX pipeline reads ``env.sys`` at trace time, so the jitted step uses these.
+    env.sys = env.sys.tree_replace(
+        {"opt.iterations": solver_iterations, "opt.ls_iterations": ls_iterations}
+    )
+    env = EpisodeWrapper(env, episode_length)
+    env = DelayedRewardWrapper(env, delay)
+    return AutoResetWrapper(env)

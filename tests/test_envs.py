@@ -1,0 +1,258 @@
+"""Tests of amf_jax.envs against NumPy references, on real MJX Hopper physics.
+
+Physics is compiled once per delay (module-scoped fixture): a jitted vmapped reset, a
+jitted ``lax.scan`` rollout called twice (before and after ``refresh_reset_pool``), and the
+jitted refresh.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax import envs as brax_envs
+
+from amf_jax import envs
+
+NUM_ENVS = 4
+HALF = 75  # steps before and after the reset-pool refresh
+EPISODE_LENGTH = 60
+DELAY = 40
+# Per-env action amplitude: full random actions topple Hopper in 10-50 steps (terminations),
+# small ones let it stand until the time limit (truncations, and releases at count == Δ).
+ACTION_SCALE = jnp.array([1.0, 0.3, 0.1, 0.02])
+# brax Hopper's health bounds (brax/envs/hopper.py defaults).
+HOPPER_MIN_Z, HOPPER_MAX_ABS_ANGLE = 0.7, 0.2
+
+_TRACES = []  # one entry per trace of the rollout, to catch retracing
+
+
+def _rollout(env, state, actions_t):
+    """lax.scan over [T, N, A] actions; returns final state and per-step records [T, N, ...]."""
+    _TRACES.append(env)
+
+    def body(state, action):
+        state = jax.vmap(env.step)(state, action)
+        record = {
+            "obs": state.obs,
+            "reward": state.reward,
+            "done": state.done,
+            "truncation": state.info["truncation"],
+            "terminal_obs": state.info["terminal/obs"],
+            "r": state.info["delay/reward"],
+            "acc": state.info["delay/acc"],
+            "count": state.info["delay/count"],
+            "ep_return": state.info["episode/return"],
+            "ep_length": state.info["episode/length"],
+            "cached_obs": state.info["reset/obs"],
+        }
+        return state, record
+
+    return jax.lax.scan(body, state, actions_t)
+
+
+def _run(delay):
+    env = envs.make_env("hopper", delay=delay, episode_length=EPISODE_LENGTH)
+    key_reset, key_act, key_refresh = jax.random.split(jax.random.PRNGKey(0), 3)
+    actions = ACTION_SCALE[:, None] * jax.random.uniform(
+        key_act, (2 * HALF, NUM_ENVS, env.action_size), minval=-1.0, maxval=1.0
+    )
+    reset = jax.jit(jax.vmap(env.reset))
+    rollout = jax.jit(functools.partial(_rollout, env))
+    refresh = jax.jit(functools.partial(envs.refresh_reset_pool, env))
+
+    state0 = reset(jax.random.split(key_reset, NUM_ENVS))
+    state1, rec1 = rollout(state0, actions[:HALF])
+    state1 = refresh(state1, key_refresh)
+    _, rec2 = rollout(state1, actions[HALF:])
+    rec = jax.tree.map(lambda a, b: np.concatenate([a, b]), rec1, rec2)
+    out = {k: np.asarray(v) for k, v in rec.items()}
+    out["obs0"] = np.asarray(state0.obs)
+    out["cached0"] = np.asarray(state0.info["reset/obs"])
+    out["cached1"] = np.asarray(state1.info["reset/obs"])
+    out["traces"] = sum(e is env for e in _TRACES)
+    out["dtypes"] = {k: v.dtype for k, v in state0.info.items() if hasattr(v, "dtype")}
+    return out
+
+
+@pytest.fixture(scope="module")
+def rollouts():
+    return {0: _run(0), DELAY: _run(DELAY)}
+
+
+def _numpy_episodes(terminal_obs):
+    """Independent reference of done/truncation/length from Hopper's health rule. [T, N]."""
+    n_steps, num_envs = terminal_obs.shape[:2]
+    z, angle = terminal_obs[..., 0], terminal_obs[..., 1]
+    unhealthy = ~((z > HOPPER_MIN_Z) & (np.abs(angle) < HOPPER_MAX_ABS_ANGLE))
+    done = np.zeros((n_steps, num_envs), bool)
+    trunc = np.zeros((n_steps, num_envs), bool)
+    length = np.zeros((n_steps, num_envs), int)
+    for i in range(num_envs):
+        n = 0
+        for t in range(n_steps):
+            n += 1
+            length[t, i] = n
+            trunc[t, i] = n >= EPISODE_LENGTH and not unhealthy[t, i]
+            done[t, i] = unhealthy[t, i] or n >= EPISODE_LENGTH
+            if done[t, i]:
+                n = 0
+    return done, trunc, unhealthy, length
+
+
+def _numpy_delay(r, done, delay):
+    """Reference delayed reward: accumulate, release at count == delay or done. [T, N]."""
+    out = np.zeros_like(r)
+    for i in range(r.shape[1]):
+        acc, count = np.float32(0.0), 0
+        for t in range(r.shape[0]):
+            acc, count = np.float32(acc + r[t, i]), count + 1
+            if count >= delay or done[t, i]:
+                out[t, i], acc, count = acc, np.float32(0.0), 0
+    return out
+
+
+def _episodes(done_i):
+    """(start, end) index pairs, end inclusive, of the finished episodes of one env."""
+    ends = np.flatnonzero(done_i)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    return list(zip(starts, ends, strict=True))
+
+
+@pytest.mark.slow
+def test_compiled_once_with_fixed_state_structure(rollouts):
+    for d in (0, DELAY):
+        assert rollouts[d]["traces"] == 1  # second half reused the compiled scan
+        dtypes = rollouts[d]["dtypes"]
+        for k in ("truncation", "delay/reward", "delay/acc", "episode/return"):
+            assert dtypes[k] == jnp.float32, k
+        assert rollouts[d]["reward"].dtype == np.float32
+        assert rollouts[d]["done"].dtype == np.float32
+
+
+@pytest.mark.slow
+def test_delay_leaves_dynamics_unchanged(rollouts):
+    dense, sparse = rollouts[0], rollouts[DELAY]
+    for k in ("obs", "done", "truncation", "terminal_obs", "r", "ep_return", "ep_length"):
+        np.testing.assert_array_equal(dense[k], sparse[k], err_msg=k)
+    np.testing.assert_array_equal(dense["reward"], dense["r"])
+
+
+@pytest.mark.slow
+def test_done_truncation_and_length_match_numpy(rollouts):
+    rec = rollouts[DELAY]
+    done, trunc, terminated, length = _numpy_episodes(rec["terminal_obs"])
+    np.testing.assert_array_equal(rec["done"], done.astype(np.float32))
+    np.testing.assert_array_equal(rec["truncation"], trunc.astype(np.float32))
+    np.testing.assert_array_equal(rec["ep_length"], length)
+    # Both kinds of episode end occur, and terminations are never flagged as truncations.
+    assert trunc.sum() >= 2 and terminated.sum() >= 2
+    assert np.all(rec["truncation"][terminated] == 0)
+    assert np.all(rec["ep_length"][trunc] == EPISODE_LENGTH)
+    assert np.all(rec["ep_length"][terminated] < EPISODE_LENGTH)
+
+
+@pytest.mark.slow
+def test_episode_return_matches_numpy_sum(rollouts):
+    rec = rollouts[DELAY]
+    n_checked = 0
+    for i in range(NUM_ENVS):
+        for start, end in _episodes(rec["done"][:, i] > 0):
+            expected = rec["r"][start : end + 1, i].sum()
+            np.testing.assert_allclose(rec["ep_return"][end, i], expected, rtol=1e-5)
+            n_checked += 1
+    assert n_checked >= 2 * NUM_ENVS
+
+
+@pytest.mark.slow
+def test_delayed_reward_matches_numpy_loop(rollouts):
+    dense, sparse = rollouts[0], rollouts[DELAY]
+    expected = _numpy_delay(dense["reward"], dense["done"] > 0, DELAY)
+    np.testing.assert_allclose(sparse["reward"], expected, rtol=1e-6, atol=1e-6)
+    # Zero except on releases; releases are rare.
+    release = (sparse["count"] == 0) & (sparse["acc"] == 0)
+    assert np.all(sparse["reward"][~release] == 0)
+    assert (sparse["reward"] != 0).mean() < 0.2
+    assert np.any((sparse["reward"] != 0) & (sparse["done"] == 0))  # releases at count == Δ
+    # Undelayed reward is positive per step here (healthy bonus 1), so every release pays.
+    assert np.all(sparse["reward"][sparse["done"] > 0] != 0)
+
+
+@pytest.mark.slow
+def test_delayed_rewards_sum_to_episode_return(rollouts):
+    rec = rollouts[DELAY]
+    for i in range(NUM_ENVS):
+        for start, end in _episodes(rec["done"][:, i] > 0):
+            np.testing.assert_allclose(
+                rec["reward"][start : end + 1, i].sum(), rec["ep_return"][end, i], rtol=1e-5
+            )
+    # Nothing is released after the last done of each env except full Δ blocks.
+    for i in range(NUM_ENVS):
+        last_end = np.flatnonzero(rec["done"][:, i])[-1]
+        tail = rec["reward"][last_end + 1 :, i]
+        assert np.count_nonzero(tail) <= len(tail) // DELAY
+
+
+@pytest.mark.slow
+def test_terminal_obs_is_true_next_obs(rollouts):
+    rec = rollouts[DELAY]
+    done = rec["done"] > 0
+    np.testing.assert_array_equal(rec["terminal_obs"][~done], rec["obs"][~done])
+    assert np.all(np.any(rec["terminal_obs"][done] != rec["obs"][done], axis=-1))
+    # On done steps obs is the cached reset observation.
+    np.testing.assert_array_equal(rec["obs"][done], rec["cached_obs"][done])
+
+
+@pytest.mark.slow
+def test_refresh_reset_pool_gives_fresh_start_states(rollouts):
+    rec = rollouts[DELAY]
+    cached0, cached1 = rollouts[DELAY]["cached0"], rollouts[DELAY]["cached1"]
+    # The first episode and the first cached reset differ; every env caches its own state.
+    assert np.all(np.any(rec["obs0"] != cached0, axis=-1))
+    assert len(np.unique(cached0, axis=0)) == NUM_ENVS
+    # The refresh redraws every env's cached state.
+    assert np.all(np.any(cached0 != cached1, axis=-1))
+    done = rec["done"] > 0
+    for i in range(NUM_ENVS):
+        first = np.flatnonzero(done[:HALF, i])
+        second = HALF + np.flatnonzero(done[HALF:, i])
+        assert len(first) >= 1 and len(second) >= 1
+        np.testing.assert_array_equal(
+            rec["obs"][first, i], np.broadcast_to(cached0[i], (len(first), cached0.shape[1]))
+        )
+        np.testing.assert_array_equal(
+            rec["obs"][second, i], np.broadcast_to(cached1[i], (len(second), cached1.shape[1]))
+        )
+
+
+def test_unknown_name_lists_valid_names():
+    with pytest.raises(ValueError) as err:
+        envs.make_env("hoper")
+    for name in envs.ENV_NAMES:
+        assert name in str(err.value)
+
+
+@pytest.mark.parametrize("kwargs", [{"delay": -1}, {"episode_length": 0}])
+def test_invalid_arguments(kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        envs.make_env("hopper", **kwargs)
+
+
+def test_solver_settings_are_applied():
+    default = envs.make_env("hopper")
+    assert default.unwrapped.sys.opt.iterations == 1
+    assert default.unwrapped.sys.opt.ls_iterations == 4
+    brax_like = envs.make_env("hopper", solver_iterations=4, ls_iterations=50)
+    assert brax_like.unwrapped.sys.opt.iterations == 4
+    assert brax_like.unwrapped.sys.opt.ls_iterations == 50
+
+
+@pytest.mark.parametrize("name", envs.ENV_NAMES)
+def test_sizes_match_brax(name):
+    env = envs.make_env(name)
+    ref = brax_envs.get_environment(name, backend="mjx")
+    # eval_shape traces the reference reset without running or compiling physics.
+    ref_obs = jax.eval_shape(ref.reset, jax.random.PRNGKey(0)).obs
+    assert env.observation_size == ref_obs.shape[-1]
+    assert env.action_size == ref.action_size
