@@ -46,6 +46,8 @@ fresh. ``reset(key)`` fills the cache from a split of ``key``, so the first epis
 the first cached reset differ.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from brax import envs as brax_envs
@@ -162,9 +164,10 @@ class AutoResetWrapper(Wrapper):
     """
 
     def reset(self, rng: jax.Array) -> State:
-        key_first, key_cache = jax.random.split(rng)
-        state = self.env.reset(key_first)
-        cached = self.env.unwrapped.reset(key_cache)
+        # Both resets in one vmapped call: one physics reset in the program, half the compile.
+        both = jax.vmap(self.env.reset)(jax.random.split(rng))
+        state = jax.tree.map(lambda x: x[0], both)
+        cached = jax.tree.map(lambda x: x[1], both)
         info = {
             **state.info,
             "terminal/obs": state.obs,
@@ -184,7 +187,7 @@ class AutoResetWrapper(Wrapper):
         info = {**nstate.info, "terminal/obs": nstate.obs}
         return nstate.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 
-    @property
+    @functools.cached_property
     def observation_size(self) -> int:
         # Shape inference only: brax's property runs an eager (uncompiled) physics reset.
         obs = jax.eval_shape(self.unwrapped.reset, jax.random.PRNGKey(0)).obs
