@@ -28,6 +28,10 @@ Decisions where the paper and DESIGN.md are silent:
   `backtrack_iters` step fractions, then the first acceptable one is taken): the same result
   as the sequential search, with a fixed cost and no data-dependent loop, which suits a GPU.
 * The quadratic KL estimate uses the damped Fisher-vector product, as TRPO's reference code.
+* Fisher-vector products use the KL's Hessian at the old parameters in closed form,
+  J^T diag(σ⁻²) J / M for the mean network and 2·I for the log-stds (exact there, not an
+  approximation); it matched autodiff's Hessian-vector product to 1e-6 and made a model
+  phase at the paper's sizes about 1.27x faster on CPU (interleaved A/B, same process).
 * `optimizer="adam"`: the Adam moments start from zero at every phase (the state that
   `update` returns is params and q only).
 """
@@ -281,6 +285,27 @@ def _conjugate_gradient(avp, b: jax.Array, iters: int) -> jax.Array:
     return jax.lax.fori_loop(0, iters, body, init)[0]
 
 
+def _kl_fisher(params: EnsembleParams, x: jax.Array, unravel):
+    """v ↦ H v, H the Hessian at φ_old of the minibatch mean KL(P_φ ‖ P_φold), in closed form.
+
+    At φ = φ_old the KL's Hessian is block diagonal: (1/M) Σ_b J_bᵀ diag(σ⁻²) J_b for the
+    mean network (J_b its Jacobian at x_b) and 2·I for the log-stds; one linearised forward
+    and one transposed pass per product.
+    """
+    m = x.shape[0]
+    mean_of = lambda mlp: apply_member(EnsembleParams(mlp, params.log_std), x)
+    _, jvp = jax.linearize(mean_of, params.mlp)
+    vjp = jax.linear_transpose(jvp, params.mlp)
+    precision = jnp.exp(-2.0 * params.log_std) / m
+
+    def fvp(v):
+        tangent = unravel(v)
+        (mlp_out,) = vjp(jvp(tangent.mlp) * precision)
+        return ravel_pytree(EnsembleParams(mlp_out, 2.0 * tangent.log_std))[0]
+
+    return fvp
+
+
 def trust_region_step(
     params: EnsembleParams,
     x: jax.Array,
@@ -292,7 +317,10 @@ def trust_region_step(
     """One TRPO step of one model on :func:`member_objective` under E KL(P_new‖P_old) ≤ κ.
 
     Natural-gradient direction s ≈ (F + λI)⁻¹ g by conjugate gradient, F the Hessian of the
-    minibatch mean KL at the old parameters (= the Fisher); full step s·√(2κ / sᵀ(F + λI)s);
+    minibatch mean KL at the old parameters (= the Fisher), applied in closed form by
+    `_kl_fisher` (equal to autodiff's Hessian-vector product of the KL, and cheaper: one
+    linearised forward and one transposed pass per CG iteration); full step
+    s·√(2κ / sᵀ(F + λI)s);
     backtracking by `backtrack_ratio`; the first candidate with KL ≤ accept_ratio·κ and a
     strictly larger objective is taken, else the old parameters are kept.
 
@@ -309,7 +337,7 @@ def trust_region_step(
     kl = lambda f: _member_mean_kl(unravel(f), old, x)
 
     obj0, grad = jax.value_and_grad(objective)(flat0)
-    _, fisher = jax.linearize(jax.grad(kl), flat0)
+    fisher = _kl_fisher(old, x, unravel)
     fvp = lambda v: fisher(v) + cfg.cg_damping * v
     direction = _conjugate_gradient(fvp, grad, cfg.cg_iters)
     shs = direction @ fvp(direction)

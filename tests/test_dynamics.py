@@ -16,6 +16,9 @@ CFG = dynamics.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32
 update_jit = jax.jit(dynamics.update, static_argnames="cfg")
 step_jit = jax.jit(dynamics.trust_region_step, static_argnames="cfg")
 context_jit = jax.jit(dynamics.step_context)
+init_jit = jax.jit(dynamics.init, static_argnums=(1, 2, 3))
+log_probs_jit = jax.jit(dynamics.log_probs)
+mean_kl_jit = jax.jit(dynamics.mean_kl)
 
 
 def _synthetic(key, k, n, noise=0.1):
@@ -98,24 +101,24 @@ def test_mixture_log_likelihood_responsibilities_and_em_match_numpy_loops():
 
 
 def test_init_gives_independent_models_with_unit_variance():
-    params = dynamics.init(jax.random.PRNGKey(0), I_SIZE, O_SIZE, CFG)
+    params = init_jit(jax.random.PRNGKey(0), I_SIZE, O_SIZE, CFG)
     assert params.log_std.shape == (2, O_SIZE)
     np.testing.assert_array_equal(params.log_std, 0.0)
     shapes = [leaf["w"].shape for leaf in params.mlp]
     assert shapes == [(2, I_SIZE, 16), (2, 16, 16), (2, 16, O_SIZE)]
     for layer in params.mlp:
         assert not np.allclose(layer["w"][0], layer["w"][1])
-    other = dynamics.init(jax.random.PRNGKey(1), I_SIZE, O_SIZE, CFG)
+    other = init_jit(jax.random.PRNGKey(1), I_SIZE, O_SIZE, CFG)
     assert not np.allclose(other.mlp[0]["w"], params.mlp[0]["w"])
 
 
 def test_log_probs_shape_and_member_equals_single_model():
     cfg = dataclasses.replace(CFG, num_models=3)
-    params = dynamics.init(jax.random.PRNGKey(3), I_SIZE, O_SIZE, cfg)
+    params = init_jit(jax.random.PRNGKey(3), I_SIZE, O_SIZE, cfg)
     params = params._replace(log_std=jnp.array([[0.1, -0.2], [0.0, 0.3], [-0.5, 0.2]]))
     x, y = _synthetic(jax.random.PRNGKey(4), 1, 9)
     x, y = x[0], y[0]
-    log_p = dynamics.log_probs(params, x, y)
+    log_p = log_probs_jit(params, x, y)
     assert log_p.shape == (3, 9)
     for k in range(3):
         one = dynamics.member(params, k)
@@ -128,10 +131,10 @@ def test_log_probs_shape_and_member_equals_single_model():
 
 
 def test_mean_kl_shared_and_own_inputs():
-    params = dynamics.init(jax.random.PRNGKey(5), I_SIZE, O_SIZE, CFG)
+    params = init_jit(jax.random.PRNGKey(5), I_SIZE, O_SIZE, CFG)
     moved = jax.tree_util.tree_map(lambda a: a + 0.05, params)
     x, _ = _synthetic(jax.random.PRNGKey(6), 2, 11)
-    own = dynamics.mean_kl(moved, params, x)
+    own = mean_kl_jit(moved, params, x)
     assert own.shape == (2,)
     for k in range(2):
         pk, mk = dynamics.member(params, k), dynamics.member(moved, k)
@@ -145,9 +148,9 @@ def test_mean_kl_shared_and_own_inputs():
             for b in range(11)
         ]
         np.testing.assert_allclose(own[k], np.mean(kls), rtol=1e-5)
-    shared = dynamics.mean_kl(moved, params, x[0])
+    shared = mean_kl_jit(moved, params, x[0])
     np.testing.assert_allclose(shared[0], own[0], rtol=1e-6)
-    np.testing.assert_allclose(dynamics.mean_kl(params, params, x), 0.0, atol=1e-7)
+    np.testing.assert_allclose(mean_kl_jit(params, params, x), 0.0, atol=1e-7)
 
 
 def test_conjugate_gradient_solves_spd_system():
@@ -162,7 +165,7 @@ def test_conjugate_gradient_solves_spd_system():
 
 
 def _one_model_problem(cfg, seed=8, n=32):
-    params = dynamics.init(jax.random.PRNGKey(seed), I_SIZE, O_SIZE, cfg)
+    params = init_jit(jax.random.PRNGKey(seed), I_SIZE, O_SIZE, cfg)
     x, y = _synthetic(jax.random.PRNGKey(seed + 1), cfg.num_models, n)
     q = jnp.full((cfg.num_models,), 1.0 / cfg.num_models)
     ctx = context_jit(params, q, x, y)
@@ -181,6 +184,18 @@ def test_trust_region_step_respects_kl_and_improves():
     np.testing.assert_allclose(info.kl, kl, rtol=1e-5)
     assert obj(new) > obj(one)
     np.testing.assert_allclose(info.improvement, obj(new) - obj(one), rtol=1e-3)
+
+
+def test_closed_form_fisher_equals_autodiff_hessian_vector_product():
+    params, x, _, _ = _one_model_problem(CFG)
+    one = dynamics.member(params, 0)._replace(log_std=jnp.array([0.3, -0.4]))
+    flat, unravel = ravel_pytree(one)
+    kl = lambda f: dynamics._member_mean_kl(unravel(f), one, x[0])
+    _, hvp = jax.linearize(jax.grad(kl), flat)
+    fvp = dynamics._kl_fisher(one, x[0], unravel)
+    for seed in range(3):
+        v = jax.random.normal(jax.random.PRNGKey(seed), flat.shape)
+        np.testing.assert_allclose(fvp(v), hvp(v), rtol=1e-4, atol=1e-5)
 
 
 def test_trust_region_step_is_the_natural_gradient_step():
@@ -223,7 +238,7 @@ def test_step_context_matches_numpy():
     params, x, y, _ = _one_model_problem(cfg, n=5)
     q = jnp.array([0.5, 0.3, 0.2])
     ctx = context_jit(params, q, x, y)
-    lp = np.stack([np.asarray(dynamics.log_probs(params, x[i], y[i])) for i in range(3)], 1)
+    lp = np.stack([np.asarray(log_probs_jit(params, x[i], y[i])) for i in range(3)], 1)
     for i in range(3):  # lp[j, i, b]: model j on minibatch i
         others = [j for j in range(3) if j != i]
         expected = np.log(sum(q[j] * np.exp(lp[j, i]) for j in others))
@@ -252,16 +267,14 @@ def test_update_single_step_is_simultaneous_from_the_start_point():
 
 
 def test_update_raises_likelihood_over_phases_and_keeps_q_on_simplex():
-    params = dynamics.init(jax.random.PRNGKey(20), I_SIZE, O_SIZE, CFG)
+    params = init_jit(jax.random.PRNGKey(20), I_SIZE, O_SIZE, CFG)
     q = jnp.array([0.5, 0.5])
     key = jax.random.PRNGKey(21)
     x_eval, y_eval = _synthetic(jax.random.PRNGKey(99), 1, 512)
 
     def eval_ll(p, qq):
         return float(
-            jnp.mean(
-                dynamics.mixture_log_likelihood(dynamics.log_probs(p, x_eval[0], y_eval[0]), qq)
-            )
+            jnp.mean(dynamics.mixture_log_likelihood(log_probs_jit(p, x_eval[0], y_eval[0]), qq))
         )
 
     lls = [eval_ll(params, q)]
@@ -276,7 +289,7 @@ def test_update_raises_likelihood_over_phases_and_keeps_q_on_simplex():
         assert 0.0 < float(m["model/accept_rate"]) <= 1.0
         assert float(m["model/step_kl_max"]) <= CFG.accept_ratio * CFG.kappa
         np.testing.assert_allclose(
-            m["model/kl"], jnp.mean(dynamics.mean_kl(params, start, x)), rtol=1e-5
+            m["model/kl"], jnp.mean(mean_kl_jit(params, start, x)), rtol=1e-5
         )
         assert all(np.all(np.isfinite(v)) for v in m.values())
     assert np.all(np.diff(lls) > 0.0), lls
@@ -284,7 +297,7 @@ def test_update_raises_likelihood_over_phases_and_keeps_q_on_simplex():
 
 def test_adam_option_runs_and_learns():
     cfg = dataclasses.replace(CFG, optimizer="adam", adam_lr=3e-3)
-    params = dynamics.init(jax.random.PRNGKey(30), I_SIZE, O_SIZE, cfg)
+    params = init_jit(jax.random.PRNGKey(30), I_SIZE, O_SIZE, cfg)
     x, y = _synthetic(jax.random.PRNGKey(31), 2, cfg.batch_size)
     new, q, m = update_jit(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(32), cfg=cfg)
     assert float(m["model/nll"]) < float(m["model/nll_start"]) - 0.05
@@ -327,7 +340,7 @@ def test_validate_rejects_bad_configs(change, message):
 
 
 def test_update_rejects_wrong_batch_shape():
-    params = dynamics.init(jax.random.PRNGKey(0), I_SIZE, O_SIZE, CFG)
+    params = init_jit(jax.random.PRNGKey(0), I_SIZE, O_SIZE, CFG)
     x, y = _synthetic(jax.random.PRNGKey(1), 2, 64)
     with pytest.raises(ValueError, match="128"):
         dynamics.update(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(2), CFG)
