@@ -7,6 +7,7 @@ output O = 11. Both optimisers are timed: the trust-region step (the default) an
     python benchmarks/bench_model_update.py                # CPU -> results/model_update_cpu.json
     python benchmarks/bench_model_update.py --seeds 10     # 10 seeds vmapped in one program
 
+Run from the repository root with amf_jax importable (`pip install -e .` or `PYTHONPATH=.`).
 Compile time is `jit(...).lower(...).compile()` (no persistent compilation cache is set up
 here); run time is the median over `--repeats` calls of the compiled function on fresh data,
 each followed by `block_until_ready`.
