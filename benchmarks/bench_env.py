@@ -4,7 +4,8 @@ Measures, per solver setting, the compile times of the jitted reset, of the jitt
 ``lax.scan`` rollout and of ``refresh_reset_pool`` separately, the time of one refresh,
 and the steady-state rollout time (best and median over ``--repeats`` timed calls after
 one warm-up call) in env steps per second (num_envs * steps / seconds). Several solver
-settings in one run give ratios measured in the same process.
+settings in one run are all compiled first and then timed in alternation (A B A B ...),
+so their ratios are measured in the same process under the same load.
 
     python benchmarks/bench_env.py --env hopper --num-envs 16 --steps 128 --solver 1/4 4/50
 
@@ -49,59 +50,68 @@ def _make_rollout(env, steps: int):
     return rollout
 
 
-def bench_one(args, iterations: int, ls_iterations: int) -> dict:
-    """Compile and time one solver setting; returns a flat dict of numbers."""
-    env = envs.make_env(
-        args.env,
-        delay=args.delay,
-        episode_length=args.episode_length,
-        solver_iterations=iterations,
-        ls_iterations=ls_iterations,
-    )
-    key_reset, key_roll = jax.random.split(jax.random.PRNGKey(args.seed))
-    keys = jax.random.split(key_reset, args.num_envs)
-    reset = jax.jit(jax.vmap(env.reset))
-    rollout = jax.jit(_make_rollout(env, args.steps))
+class _Setting:
+    """One solver setting, compiled: executables, compile times and the live env state."""
 
-    t0 = time.perf_counter()
-    reset_exe = reset.lower(keys).compile()
-    reset_compile_s = time.perf_counter() - t0
-    state = jax.block_until_ready(reset_exe(keys))
+    def __init__(self, args, iterations: int, ls_iterations: int):
+        self.iterations, self.ls_iterations = iterations, ls_iterations
+        env = envs.make_env(
+            args.env,
+            delay=args.delay,
+            episode_length=args.episode_length,
+            solver_iterations=iterations,
+            ls_iterations=ls_iterations,
+        )
+        key_reset, self.key_roll = jax.random.split(jax.random.PRNGKey(args.seed))
+        keys = jax.random.split(key_reset, args.num_envs)
+        self.compile_s = {}
+        reset = self._compile("reset", jax.jit(jax.vmap(env.reset)), keys)
+        self.state = jax.block_until_ready(reset(keys))
+        self.rollout = self._compile(
+            "rollout", jax.jit(_make_rollout(env, args.steps)), self.state, self.key_roll
+        )
+        self.refresh = self._compile(
+            "refresh",
+            jax.jit(functools.partial(envs.refresh_reset_pool, env)),
+            self.state,
+            self.key_roll,
+        )
+        self.rollout_s, self.refresh_s = [], []
+        self.time_once(self.key_roll, record=False)  # warm-up
 
-    t0 = time.perf_counter()
-    rollout_exe = rollout.lower(state, key_roll).compile()
-    rollout_compile_s = time.perf_counter() - t0
-
-    state, _ = jax.block_until_ready(rollout_exe(state, key_roll))  # warm-up
-    times = []
-    for key in jax.random.split(key_roll, args.repeats):
+    def _compile(self, name, fn, *example):
         t0 = time.perf_counter()
-        state, _ = jax.block_until_ready(rollout_exe(state, key))
-        times.append(time.perf_counter() - t0)
-    refresh = jax.jit(functools.partial(envs.refresh_reset_pool, env))
-    t0 = time.perf_counter()
-    refresh_exe = refresh.lower(state, key_roll).compile()
-    refresh_compile_s = time.perf_counter() - t0
-    state = jax.block_until_ready(refresh_exe(state, key_roll))  # warm-up
-    refresh_times = []
-    for key in jax.random.split(key_roll, args.repeats):
+        exe = fn.lower(*example).compile()
+        self.compile_s[name] = time.perf_counter() - t0
+        return exe
+
+    def time_once(self, key, record=True):
         t0 = time.perf_counter()
-        state = jax.block_until_ready(refresh_exe(state, key))
-        refresh_times.append(time.perf_counter() - t0)
-    env_steps = args.num_envs * args.steps
-    return {
-        "solver_iterations": iterations,
-        "ls_iterations": ls_iterations,
-        "reset_compile_s": reset_compile_s,
-        "rollout_compile_s": rollout_compile_s,
-        "rollout_s_best": min(times),
-        "rollout_s_median": statistics.median(times),
-        "env_steps_per_s_best": env_steps / min(times),
-        "env_steps_per_s_median": env_steps / statistics.median(times),
-        "ms_per_step_median": 1e3 * statistics.median(times) / args.steps,
-        "refresh_compile_s": refresh_compile_s,
-        "refresh_s_median": statistics.median(refresh_times),
-    }
+        self.state, _ = jax.block_until_ready(self.rollout(self.state, key))
+        t1 = time.perf_counter()
+        self.state = jax.block_until_ready(self.refresh(self.state, key))
+        t2 = time.perf_counter()
+        if record:
+            self.rollout_s.append(t1 - t0)
+            self.refresh_s.append(t2 - t1)
+
+    def summary(self, num_envs: int, steps: int) -> dict:
+        env_steps = num_envs * steps
+        median, best = statistics.median(self.rollout_s), min(self.rollout_s)
+        return {
+            "solver_iterations": self.iterations,
+            "ls_iterations": self.ls_iterations,
+            "reset_compile_s": self.compile_s["reset"],
+            "rollout_compile_s": self.compile_s["rollout"],
+            "refresh_compile_s": self.compile_s["refresh"],
+            "rollout_s_all": self.rollout_s,
+            "rollout_s_best": best,
+            "rollout_s_median": median,
+            "env_steps_per_s_best": env_steps / best,
+            "env_steps_per_s_median": env_steps / median,
+            "ms_per_step_median": 1e3 * median / steps,
+            "refresh_s_median": statistics.median(self.refresh_s),
+        }
 
 
 def main():
@@ -122,10 +132,15 @@ def main():
     device = jax.devices()[0]
     device_tag = device.platform if device.platform == "cpu" else device.device_kind
     device_tag = device_tag.lower().replace(" ", "_")
-    runs = []
-    for text in args.solver:
-        result = bench_one(args, *_parse_solver(text))
-        runs.append(result)
+    load_before = os.getloadavg()
+    # Compile every setting first, then interleave the timed calls round-robin, so that
+    # load from other processes hits all settings alike and the ratios stay meaningful.
+    settings = [_Setting(args, *_parse_solver(text)) for text in args.solver]
+    for key in jax.random.split(jax.random.PRNGKey(args.seed + 1), args.repeats):
+        for setting in settings:
+            setting.time_once(key)
+    runs = [setting.summary(args.num_envs, args.steps) for setting in settings]
+    for text, result in zip(args.solver, runs, strict=True):
         print(
             f"{args.env} solver {text}: {result['env_steps_per_s_median']:,.0f} env steps/s "
             f"(median; best {result['env_steps_per_s_best']:,.0f}), "
@@ -149,6 +164,8 @@ def main():
         "platform": device.platform,
         "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
+        # Other processes on a shared host skew CPU timings; record how busy it was.
+        "loadavg_1m_before_after": [load_before[0], os.getloadavg()[0]],
         "jax": jax.__version__,
         "runs": runs,
     }
