@@ -11,6 +11,7 @@ from amf_jax import dynamics, envs
 METHODS = ("amf", "ppo")
 FUSIONS = ("alpha", "min", "mean", "max", "fixed")
 
+
 class ConfigError(ValueError):
     """A bad config value: `key` names it, the message says what is allowed."""
 
@@ -60,6 +61,7 @@ class MethodConfig:
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     seed: int = 0
+    num_seeds: int = 1
     total_steps: int = 3_000_000
     num_envs: int = 16
     unroll_length: int = 128
@@ -99,7 +101,14 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     _choice("method.meta_inner", cfg.method.meta_inner, ("adam", "sgd"))
     _choice("method.model_target", cfg.method.model_target, ("next", "delta"))
     _choice("method.model.optimizer", cfg.method.model.optimizer, ("trust_region", "adam"))
-    for key in ("total_steps", "num_envs", "unroll_length", "replay_capacity", "log_every"):
+    for key in (
+        "num_seeds",
+        "total_steps",
+        "num_envs",
+        "unroll_length",
+        "replay_capacity",
+        "log_every",
+    ):
         _positive(key, getattr(cfg, key))
     for key in ("episode_length",):
         _positive(f"env.{key}", getattr(cfg.env, key))

@@ -157,9 +157,7 @@ def meta_step(
 ) -> tuple[MetaParams, Any, dict]:
     """α ← α + δ_α ∇_α J (Adam ascent). A non-finite gradient skips the step and is counted."""
     objective, grads = jax.value_and_grad(meta_objective)(meta_params, policy, batch, idx, spec)
-    finite = jnp.all(
-        jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)])
-    )
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
     safe = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grads)
     updates, new_opt_state = meta_tx.update(jax.tree.map(jnp.negative, safe), meta_opt_state)
     new_params = optax.apply_updates(meta_params, updates)

@@ -105,7 +105,9 @@ def value_loss(
     return coef * 0.5 * jnp.mean(jnp.maximum((v - target) ** 2, (v_clipped - target) ** 2))
 
 
-def make_optimizer(lr: float, max_grad_norm: float, total_updates: int) -> optax.GradientTransformation:
+def make_optimizer(
+    lr: float, max_grad_norm: float, total_updates: int
+) -> optax.GradientTransformation:
     """Adam (ε = 1e-5) with global-norm clipping, lr decaying linearly to 0 over the run."""
     schedule = optax.linear_schedule(lr, 0.0, max(int(total_updates), 1))
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(schedule, eps=1e-5))

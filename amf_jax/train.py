@@ -16,6 +16,7 @@ import types
 from pathlib import Path
 
 import jax
+import numpy as np
 import yaml
 
 from amf_jax import config as config_lib
@@ -82,14 +83,22 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
     def run_chunk(state):
         return jax.lax.scan(lambda s, _: trainer.iteration(s), state, None, length=chunk)
 
+    seeds = cfg.seed + np.arange(cfg.num_seeds)
+    if cfg.num_seeds == 1:
+        init, chunk_fn = trainer.init, run_chunk
+        keys = jax.random.PRNGKey(cfg.seed)
+    else:  # seeds side by side in one program; seed i is the run of seed cfg.seed + i
+        init, chunk_fn = jax.vmap(trainer.init), jax.vmap(run_chunk)
+        keys = jax.vmap(jax.random.PRNGKey)(seeds)
     t0 = time.perf_counter()
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(cfg.seed))
-    compiled = jax.jit(run_chunk, donate_argnums=0).lower(state).compile()
+    state = jax.jit(init)(keys)
+    compiled = jax.jit(chunk_fn, donate_argnums=0).lower(state).compile()
     compile_s = time.perf_counter() - t0
     if verbose:
         print(
             f"compiled in {compile_s:.1f}s: {total} iterations ({cfg.warmup_batches} warm-up) "
-            f"of {cfg.batch_size} env steps, {chunk} per chunk -> {run_dir}",
+            f"of {cfg.batch_size} env steps x {cfg.num_seeds} seed(s), {chunk} per chunk "
+            f"-> {run_dir}",
             flush=True,
         )
     last = {}
@@ -98,17 +107,22 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
         state, metrics = compiled(state)
         metrics = jax.device_get(metrics)
         elapsed = time.perf_counter() - t
-        sps = chunk * cfg.batch_size / elapsed
-        for row in log_lib.rows(metrics, chunk):
-            row["sps"] = sps
-            row["compile_s"] = compile_s
-            if not row.pop("warmup"):
-                writer.write(row)
-                last = row
+        sps = chunk * cfg.batch_size * cfg.num_seeds / elapsed
+        per_seed = (
+            [metrics]
+            if cfg.num_seeds == 1
+            else [jax.tree.map(lambda x, i=i: x[i], metrics) for i in range(cfg.num_seeds)]
+        )
+        for seed, seed_metrics in zip(seeds, per_seed, strict=True):
+            for row in log_lib.rows(seed_metrics, chunk):
+                row.update(seed=int(seed), sps=sps, compile_s=compile_s)
+                if not row.pop("warmup"):
+                    writer.write(row)
+                    last = row
         if verbose and last:
             log_lib.headline(last, total)
         elif verbose:
-            print(f"warm-up {int(metrics['iteration'][-1])}/{cfg.warmup_batches}", flush=True)
+            print(f"warm-up {int(np.max(metrics['iteration']))}/{cfg.warmup_batches}", flush=True)
     writer.close()
     return last
 

@@ -296,13 +296,23 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
         )
         policy = _apply(policy_tx, state.policy, g)
         v_loss, g = jax.value_and_grad(ppo.value_loss)(
-            state.value.params, value_net.apply, obs, flat(v_target), flat(mb.value),
-            pcfg.clip, pcfg.value_coef,
+            state.value.params,
+            value_net.apply,
+            obs,
+            flat(v_target),
+            flat(mb.value),
+            pcfg.clip,
+            pcfg.value_coef,
         )
         value = _apply(value_tx, state.value, g)
         e_loss, g = jax.value_and_grad(ppo.value_loss)(
-            state.ext_value.params, value_net.apply, obs, flat(ext_target), flat(ve),
-            pcfg.clip, pcfg.value_coef,
+            state.ext_value.params,
+            value_net.apply,
+            obs,
+            flat(ext_target),
+            flat(ve),
+            pcfg.clip,
+            pcfg.value_coef,
         )
         ext_value = _apply(ext_value_tx, state.ext_value, g)
         metrics = {**metrics, **pi_metrics, "ppo/value_loss": v_loss, "ext/value_loss": e_loss}
@@ -396,7 +406,9 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
 
 def _apply(tx: optax.GradientTransformation, learner, grads):
     updates, opt_state = tx.update(grads, learner.opt_state, learner.params)
-    return learner._replace(params=optax.apply_updates(learner.params, updates), opt_state=opt_state)
+    return learner._replace(
+        params=optax.apply_updates(learner.params, updates), opt_state=opt_state
+    )
 
 
 def default_config(**overrides) -> config_lib.TrainConfig:

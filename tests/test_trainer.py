@@ -10,8 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from amf_jax import dynamics, meta, trainer as trainer_lib
+from amf_jax import dynamics, meta
 from amf_jax import train as train_mod
+from amf_jax import trainer as trainer_lib
 
 pytestmark = pytest.mark.slow
 
