@@ -8,7 +8,18 @@ from typing import Any
 
 from amf_jax import dynamics, envs
 
-METHODS = ("amf", "ppo")
+METHODS = (
+    "amf",
+    "amf_mse",
+    "amf_nn",
+    "curiosity",
+    "disagreement",
+    "hashing",
+    "infogain",
+    "module",
+    "ppo",
+    "surprise",
+)
 FUSIONS = ("alpha", "min", "mean", "max", "fixed")
 
 
@@ -56,6 +67,17 @@ class MethodConfig:
     meta_inner: str = "adam"
     model_target: str = "next"
     model: dynamics.DynamicsConfig = dataclasses.field(default_factory=dynamics.DynamicsConfig)
+    # Baselines (amf_jax/intrinsic/, configs/method/*.yaml say which method reads what).
+    meta_lr: float | None = None  # meta-parameter Adam lr; None -> env.alpha_lr
+    ext_coef: float = 1.0  # r_total = ext_coef * r_ext + env.beta * r_int (LIRPG module)
+    activation: str = "tanh"  # amf_nn: fusion network's hidden activation, tanh | linear
+    fusion_hidden: int = 0  # amf_nn: hidden width; 0 -> 2K (App. E)
+    h: float = 0.0  # infogain: weight of the homeostatic term (Table 1)
+    feature_size: int = 64  # curiosity / infogain: ICM feature width
+    forward_weight: float = 0.2  # curiosity / infogain: ICM's (1-w)*L_inverse + w*L_forward
+    hash_bits: int = 32  # hashing: k, bits of the SimHash code
+    hash_tables: int = 3  # hashing: rows of the count-min sketch
+    hash_buckets: int = 1 << 20  # hashing: buckets per row
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,9 +138,22 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError("env.delay", f"must be >= 0, got {cfg.env.delay}")
     if cfg.warmup_batches < 0:
         raise ConfigError("warmup_batches", f"must be >= 0, got {cfg.warmup_batches}")
-    if cfg.method.name == "amf":
+    if cfg.method.name != "ppo":
         _positive("env.beta", cfg.env.beta)
         _positive("env.alpha_lr", cfg.env.alpha_lr)
+    _choice("method.activation", cfg.method.activation, ("tanh", "linear"))
+    if cfg.method.meta_lr is not None:
+        _positive("method.meta_lr", cfg.method.meta_lr)
+    if cfg.method.ext_coef < 0:
+        raise ConfigError("method.ext_coef", f"must be >= 0, got {cfg.method.ext_coef}")
+    for key in ("feature_size", "hash_bits", "hash_tables", "hash_buckets"):
+        _positive(f"method.{key}", getattr(cfg.method, key))
+    if cfg.method.hash_buckets * cfg.method.hash_bits >= 2**31:
+        raise ConfigError(
+            "method.hash_buckets",
+            f"hash_buckets * hash_bits = {cfg.method.hash_buckets} * {cfg.method.hash_bits} "
+            "must be < 2**31 (int32 bucket arithmetic)",
+        )
     if cfg.method.num_models < 1:
         raise ConfigError("method.num_models", f"must be >= 1, got {cfg.method.num_models}")
     for key in ("epochs", "minibatch_size", "policy_lr", "ext_value_lr", "gamma"):
@@ -165,9 +200,10 @@ def from_dict(values: dict) -> TrainConfig:
     """Build and validate a TrainConfig from a plain nested dict (e.g. a resolved Hydra config).
 
     Keys whose value is a dict become the nested dataclasses; `preset` is ignored (its values
-    were merged into the others by Hydra).
+    were merged into the others by Hydra), and so is `method_table`, the per-environment
+    tables (Table 1) a method's YAML selects its `env.beta` and `method.h` from.
     """
-    values = {k: v for k, v in values.items() if k != "preset"}
+    values = {k: v for k, v in values.items() if k not in ("preset", "method_table")}
     return validate(_build(TrainConfig, values, ""))
 
 

@@ -27,7 +27,8 @@ class MetaBatch(NamedTuple):
     reward: [T, E] delayed extrinsic reward. termination, truncation: [T, E] episode ends.
     value, next_value: [T, E] total-reward critic at s_t and at the true s'_t.
     ext_advantage: [T, E] GAE of the extrinsic reward under the extrinsic critic V_ζ.
-    intrinsic_input: [K, T, E] what the fusion fuses (the r^j of eq. 15 for AMF).
+    intrinsic_input: what the module's fuse(meta_params, ·) takes: [K, T, E] for AMF (the r^j
+      of eq. 15), any pytree for other methods (e.g. obs and actions for the LIRPG module).
     """
 
     obs: jax.Array
@@ -39,7 +40,7 @@ class MetaBatch(NamedTuple):
     value: jax.Array
     next_value: jax.Array
     ext_advantage: jax.Array
-    intrinsic_input: jax.Array
+    intrinsic_input: Any
 
 
 class PolicyState(NamedTuple):
@@ -53,15 +54,20 @@ class PolicyState(NamedTuple):
 class MetaSpec:
     """Static pieces of the meta-objective.
 
-    fuse(meta_params, intrinsic_input [K, T, E]) -> [T, E] is the fusion f_α before eq. 16.
+    fuse(meta_params, intrinsic_input) -> [T, E] is the fusion f_α before eq. 16 (meta_params
+    and intrinsic_input may be any pytrees the module's fuse understands).
+    r_total = ext_coef·r_ext + beta·r_int (eq. 12; ext_coef < 1 only for the LIRPG module's
+    "Module 0"/"Module 0.01"); normalize=False skips eq. 16 (the module's r_η ∈ [−1, 1]).
     inner = "adam" simulates one step of the policy's own optimiser (clipping, Adam moments,
     current learning rate), as LIRPG does; "sgd" takes θ − inner_lr·∇θ.
     """
 
     policy_apply: Callable
     policy_tx: optax.GradientTransformation
-    fuse: Callable[[MetaParams, jax.Array], jax.Array]
+    fuse: Callable[[MetaParams, Any], jax.Array]
     beta: float
+    ext_coef: float = 1.0
+    normalize: bool = True
     gamma: float = 0.99
     lam: float = 0.95
     clip: float = 0.2
@@ -76,13 +82,19 @@ def normalize_intrinsic(f: jax.Array) -> jax.Array:
 
 
 def intrinsic_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
-    """Normalised fused intrinsic reward r_int(α), [T, E]."""
-    return normalize_intrinsic(spec.fuse(meta_params, batch.intrinsic_input))
+    """Normalised (eq. 16, if spec.normalize) fused intrinsic reward r_int(α), [T, E]."""
+    f = spec.fuse(meta_params, batch.intrinsic_input)
+    return normalize_intrinsic(f) if spec.normalize else f
+
+
+def total_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
+    """r_total = ext_coef·r_ext + β·r_int(α) (eq. 12). [T, E]."""
+    return spec.ext_coef * batch.reward + spec.beta * intrinsic_reward(meta_params, batch, spec)
 
 
 def total_advantage(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
     """GAE of r_total = r_ext + β·r_int(α) (eq. 12) under the total-reward critic. [T, E]."""
-    r_total = batch.reward + spec.beta * intrinsic_reward(meta_params, batch, spec)
+    r_total = total_reward(meta_params, batch, spec)
     gae = jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)
     return gae(
         r_total,

@@ -155,7 +155,8 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
     policy_tx = ppo.make_optimizer(pcfg.policy_lr, pcfg.max_grad_norm, total_updates)
     value_tx = ppo.make_optimizer(pcfg.policy_lr, pcfg.max_grad_norm, total_updates)
     ext_value_tx = ppo.make_optimizer(pcfg.ext_value_lr, pcfg.max_grad_norm, total_updates)
-    meta_tx = meta.make_meta_optimizer(cfg.env.alpha_lr, total_updates)
+    meta_lr = cfg.env.alpha_lr if cfg.method.meta_lr is None else cfg.method.meta_lr
+    meta_tx = meta.make_meta_optimizer(meta_lr, total_updates)
     module = intrinsic.make(cfg, obs_size, act_size)
     beta = cfg.env.beta if cfg.method.name != "ppo" else 0.0
     spec = meta.MetaSpec(
@@ -163,6 +164,8 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
         policy_tx=policy_tx,
         fuse=module.fuse,
         beta=beta,
+        ext_coef=cfg.method.ext_coef,
+        normalize=module.normalize,
         gamma=pcfg.gamma,
         lam=pcfg.gae_lambda,
         clip=pcfg.clip,
@@ -322,7 +325,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
         mb, ve = make_batch(state, traj)
         alpha0 = module.meta_params(state.intrinsic)
         f = spec.fuse(alpha0, mb.intrinsic_input)
-        r_int = meta.normalize_intrinsic(f)
+        r_int = meta.normalize_intrinsic(f) if spec.normalize else f
         adv = meta.total_advantage(alpha0, mb, spec)
         v_target = adv + mb.value
         ext_target = mb.ext_advantage + ve
@@ -348,8 +351,8 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
                 "intrinsic/fused_std": jnp.std(f),
                 "intrinsic/reward_mean": jnp.mean(r_int),
                 "intrinsic/reward_std": jnp.std(r_int),
-                "intrinsic/input_mean": jnp.mean(mb.intrinsic_input, axis=(1, 2)),
-                "ppo/total_reward_mean": jnp.mean(mb.reward + beta * r_int),
+                "ppo/total_reward_mean": jnp.mean(spec.ext_coef * mb.reward + beta * r_int),
+                **module.metrics(state.intrinsic, mb.intrinsic_input),
             }
         )
         return state, metrics
@@ -384,10 +387,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
             "iteration": state.iteration,
             "warmup": warm.astype(jnp.float32),
             "rollout/extrinsic_mean": jnp.mean(traj.extrinsic),
-            "amf/alpha": jnp.asarray(module.meta_params(state.intrinsic), jnp.float32),
         }
-        if hasattr(state.intrinsic, "q"):
-            metrics["amf/q"] = state.intrinsic.q
         return state, metrics
 
     def train(key: jax.Array) -> tuple[TrainState, dict]:

@@ -1,20 +1,43 @@
-"""Intrinsic-reward methods behind one contract, registered by name (DESIGN.md §3).
+"""Intrinsic-reward methods behind one contract, registered by name (DESIGN.md §2–3).
 
-Every method is a factory `make(cfg, obs_size, action_size) -> IntrinsicModule`:
+Every method is a factory `make(cfg, obs_size, action_size) -> dict` of the fields below,
+which `make` turns into an :class:`IntrinsicModule`:
 
 - `init(key) -> state`: a NamedTuple of arrays with a fixed structure.
-- `update(state, replay_state, obs_stats, key) -> (state, metrics)`: the model phase.
-- `reward_input(state, traj, obs_stats) -> [K, T, E]`: per-model values the fusion fuses,
-  computed without gradient (for AMF the r^j of eq. 15).
-- `fuse(meta_params, inputs [K, T, E]) -> [T, E]`: the fusion before the normalisation (16).
-- `meta_params(state)` / `with_meta_params(state, p)`: the meta-learned parameters (α).
-- `learns_meta`: whether the trainer takes meta-steps on them.
+- `update(state, replay_state, obs_stats, key) -> (state, metrics)`: the model phase, before
+  the rollout (Alg. 1 line 8). Methods the paper runs without a replay buffer (curiosity,
+  infogain, disagreement) train on its newest transitions only, i.e. the previous rollout.
+- `reward_input(state, traj, obs_stats) -> inputs`: what the fusion fuses, without gradient;
+  [K, T, E] for the model-error methods (for AMF the r^j of eq. 15), any pytree otherwise.
+- `fuse(meta_params, inputs) -> [T, E]`: the intrinsic reward before the normalisation (16);
+  the meta-gradient flows through it into `meta_params`.
+- `meta_params(state)` / `with_meta_params(state, p)`: the meta-learned parameters (α, the
+  fusion network ξ, the module's η: any pytree; a placeholder where nothing is learned).
+- `metrics(state, inputs) -> dict` (optional): flat dict of scalar (or [K]) arrays.
+- `learns_meta`: whether the trainer takes meta-steps on `meta_params`.
+- `normalize` (optional, default True): whether eq. 16 applies (False for the LIRPG module,
+  whose r_η is already in [−1, 1], App. D).
+
+One meta-step (`meta.meta_step`) serves every method with `learns_meta`; the trainer has no
+method-specific code path.
 """
 
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from amf_jax.intrinsic import amf, none
+import jax.numpy as jnp
+
+from amf_jax.intrinsic import (
+    amf,
+    amf_mse,
+    amf_nn,
+    disagreement,
+    hashing,
+    icm,
+    module,
+    none,
+    surprise,
+)
 
 
 class IntrinsicModule(NamedTuple):
@@ -24,10 +47,31 @@ class IntrinsicModule(NamedTuple):
     fuse: Callable
     meta_params: Callable
     with_meta_params: Callable
+    metrics: Callable
     learns_meta: bool
+    normalize: bool
 
 
-REGISTRY: dict[str, Callable[..., Any]] = {"amf": amf.make, "ppo": none.make}
+REGISTRY: dict[str, Callable[..., Any]] = {
+    "amf": amf.make,
+    "amf_mse": amf_mse.make,
+    "amf_nn": amf_nn.make,
+    "curiosity": icm.make_curiosity,
+    "disagreement": disagreement.make,
+    "hashing": hashing.make,
+    "infogain": icm.make_infogain,
+    "module": module.make,
+    "ppo": none.make,
+    "surprise": surprise.make,
+}
+
+
+def input_metrics(state, inputs) -> dict:
+    """Default metrics: the batch mean of each of the K inputs, when they are one [K, T, E]."""
+    del state
+    if hasattr(inputs, "ndim") and inputs.ndim == 3:
+        return {"intrinsic/input_mean": jnp.mean(inputs, axis=(1, 2))}
+    return {}
 
 
 def make(cfg, obs_size: int, action_size: int) -> IntrinsicModule:
@@ -38,4 +82,6 @@ def make(cfg, obs_size: int, action_size: int) -> IntrinsicModule:
         raise ValueError(
             f"unknown method {cfg.method.name!r}; allowed: {', '.join(REGISTRY)}"
         ) from None
-    return IntrinsicModule(**factory(cfg, obs_size, action_size))
+    fields = {"metrics": input_metrics, "normalize": True}
+    fields.update(factory(cfg, obs_size, action_size))
+    return IntrinsicModule(**fields)

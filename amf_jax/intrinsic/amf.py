@@ -3,14 +3,20 @@
 K Gaussian dynamics models with EM mixing weights q, trained by a trust-region step from the
 replay buffer; the intrinsic inputs are the 1-step log-likelihood ratios of eq. 15,
 r^j = log Σ_i q_i P_φi^(l)(s'|s,a) − log P_φj^(l−1)(s'|s,a), fused by the α-mean.
+
+`method.fusion`: "alpha" (α meta-learned), "fixed" (α held at `method.alpha_init`), or the
+static "min", "mean", "max" of the r^j (Fig. 3b). The ensemble part (:func:`kld_ensemble`)
+is shared with `surprise` (K = 1) and `amf_nn` (a fusion network instead of the α-mean).
 """
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from amf_jax import dynamics, fusion, replay, running_stats
+from amf_jax.intrinsic import common
 
 
 class AMFState(NamedTuple):
@@ -20,6 +26,15 @@ class AMFState(NamedTuple):
     prev_models: dynamics.EnsembleParams
     q: jax.Array
     alpha: jax.Array
+
+
+class KLDEnsemble(NamedTuple):
+    """init(key) -> (models, q); update and reward_input act on any state with the fields
+    models, prev_models and q (AMFState, amf_nn's state)."""
+
+    init: Callable
+    update: Callable
+    reward_input: Callable
 
 
 def model_io(obs, action, next_obs, stats: running_stats.RunningStats, target: str):
@@ -33,16 +48,21 @@ def model_io(obs, action, next_obs, stats: running_stats.RunningStats, target: s
     return x, y
 
 
-def make(cfg, obs_size: int, action_size: int) -> dict:
+def traj_io(traj, stats: running_stats.RunningStats, target: str):
+    """model_io of a rollout, flattened: x [T·E, O + A], y [T·E, O]."""
+    lead = traj.reward.shape
+    f = lambda a: common.flatten(a, lead)  # noqa: E731
+    return model_io(f(traj.raw_obs), f(traj.env_action), f(traj.raw_next_obs), stats, target)
+
+
+def kld_ensemble(cfg, obs_size: int, action_size: int, k: int) -> KLDEnsemble:
+    """The K-model Gaussian ensemble of eq. 10–11 and the r^j of eq. 15."""
     mcfg = cfg.method.model
-    k = cfg.method.num_models
     mcfg = type(mcfg)(**{**mcfg.__dict__, "num_models": k})
     target = cfg.method.model_target
-    fuse_name = cfg.method.fusion
 
     def init(key):
-        models = dynamics.init(key, obs_size + action_size, obs_size, mcfg)
-        return AMFState(models, models, jnp.full((k,), 1.0 / k), jnp.asarray(cfg.method.alpha_init))
+        return dynamics.init(key, obs_size + action_size, obs_size, mcfg), jnp.full((k,), 1.0 / k)
 
     def update(state, replay_state, obs_stats, key):
         key_sample, key_fit = jax.random.split(key)
@@ -53,28 +73,44 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         return state._replace(models=models, prev_models=state.models, q=q), metrics
 
     def reward_input(state, traj, obs_stats):
-        lead = traj.reward.shape
-        flat = lambda a: a.reshape((-1,) + a.shape[len(lead) :])  # noqa: E731
-        x, y = model_io(
-            flat(traj.raw_obs), flat(traj.env_action), flat(traj.raw_next_obs), obs_stats, target
-        )
+        x, y = traj_io(traj, obs_stats, target)
         log_p = dynamics.log_probs(state.models, x, y)
         mixture = dynamics.mixture_log_likelihood(log_p, state.q)
         log_p_prev = dynamics.log_probs(state.prev_models, x, y)
         r_j = mixture[None] - log_p_prev
-        return jax.lax.stop_gradient(r_j.reshape((k,) + lead))
+        return jax.lax.stop_gradient(r_j.reshape((k,) + traj.reward.shape))
+
+    return KLDEnsemble(init, update, reward_input)
+
+
+def make(cfg, obs_size: int, action_size: int) -> dict:
+    k = cfg.method.num_models
+    fuse_name = cfg.method.fusion
+    ensemble = kld_ensemble(cfg, obs_size, action_size, k)
+
+    def init(key):
+        models, q = ensemble.init(key)
+        return AMFState(models, models, q, jnp.asarray(cfg.method.alpha_init, jnp.float32))
 
     def fuse(alpha, inputs):
         if fuse_name in ("alpha", "fixed"):
             return fusion.alpha_fuse(inputs, alpha, axis=0)
         return fusion.STATIC_FUSIONS[fuse_name](inputs, axis=0)
 
+    def metrics(state, inputs):
+        return {
+            "amf/alpha": state.alpha,
+            "amf/q": state.q,
+            "intrinsic/input_mean": jnp.mean(inputs, axis=(1, 2)),
+        }
+
     return dict(
         init=init,
-        update=update,
-        reward_input=reward_input,
+        update=ensemble.update,
+        reward_input=ensemble.reward_input,
         fuse=fuse,
         meta_params=lambda state: state.alpha,
         with_meta_params=lambda state, p: state._replace(alpha=p),
+        metrics=metrics,
         learns_meta=fuse_name == "alpha",
     )

@@ -1,4 +1,6 @@
 # The paper's method: K Gaussian models, EM mixing weights, alpha-fusion learned by meta-gradient.
+# beta: env.beta, Table 1's Single Surprise row (the env YAMLs). Static fusions of Fig. 3b:
+# method.fusion=min|mean|max, or fixed (alpha held at method.alpha_init).
 name: amf
 num_models: 2                # K (Fig. 3c-d: 2 or 3 suit all six environments)
 fusion: alpha                # alpha (meta-learned) | fixed (alpha held at alpha_init) | min | mean | max
@@ -19,3 +21,14 @@ model:                       # eq. 10 and App. D
   epochs: 4                  # N'
   optimizer: trust_region    # trust_region | adam
   adam_lr: 0.001
+# Fields the other methods read (they all start from this file; amf ignores them).
+meta_lr: null                # meta-parameter Adam lr; null -> env.alpha_lr (App. D's delta_alpha)
+ext_coef: 1.0                # r_total = ext_coef * r_ext + env.beta * r_int (module: 0 / 0.01)
+activation: tanh             # amf_nn: tanh | linear
+fusion_hidden: 0             # amf_nn: hidden width, 0 -> 2K (App. E)
+h: 0.0                       # infogain: homeostatic weight (Table 1)
+feature_size: 64             # curiosity, infogain: ICM feature width
+forward_weight: 0.2          # curiosity, infogain: ICM's (1 - w) L_inverse + w L_forward
+hash_bits: 32                # hashing: SimHash code length k
+hash_tables: 3               # hashing: count-min sketch rows
+hash_buckets: 1048576        # hashing: counters per row

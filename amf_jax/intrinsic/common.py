@@ -1,0 +1,84 @@
+"""Pieces the intrinsic methods share: batch flattening, the newest replay window, plain MLPs
+and an Adam fit over shuffled minibatches (one `lax.scan`), all written for one network and
+batched with `vmap` at the call site."""
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from amf_jax import replay
+
+
+def flatten(x: jax.Array, lead: tuple[int, ...]) -> jax.Array:
+    """[*lead, ...] -> [prod(lead), ...]."""
+    return x.reshape((-1,) + x.shape[len(lead) :])
+
+
+def newest(state: replay.ReplayState, n: int) -> replay.Transitions:
+    """The n most recently pushed transitions (oldest first). Leaves [n, ...].
+
+    While the buffer holds fewer than n, the window wraps into unfilled (zero) slots; the
+    trainer's warm-up fills far more than one window before the first model phase.
+    """
+    capacity = state.obs.shape[0]
+    idx = (state.insert - n + jnp.arange(n)) % capacity
+    return replay.Transitions(state.obs[idx], state.action[idx], state.next_obs[idx])
+
+
+def mlp_init(key: jax.Array, sizes: Sequence[int]) -> tuple:
+    """Glorot-uniform weights, zero biases; sizes = (in, *hidden, out)."""
+    keys = jax.random.split(key, len(sizes) - 1)
+    glorot = jax.nn.initializers.glorot_uniform()
+    return tuple(
+        {"w": glorot(k, (n_in, n_out)), "b": jnp.zeros((n_out,))}
+        for k, n_in, n_out in zip(keys, sizes[:-1], sizes[1:], strict=True)
+    )
+
+
+def mlp_apply(params: tuple, x: jax.Array, activation: Callable = jnp.tanh) -> jax.Array:
+    """Dense layers with `activation` between them, linear output. x [..., in] -> [..., out]."""
+    h = x
+    for layer in params[:-1]:
+        h = activation(h @ layer["w"] + layer["b"])
+    return h @ params[-1]["w"] + params[-1]["b"]
+
+
+def fit(
+    params: Any,
+    opt_state: Any,
+    tx: optax.GradientTransformation,
+    loss_fn: Callable[[Any, Any], jax.Array],
+    data: Any,
+    key: jax.Array,
+    epochs: int,
+    minibatch_size: int,
+) -> tuple[Any, Any, jax.Array]:
+    """`epochs` passes of Adam (or any `tx`) over `data` in shuffled minibatches.
+
+    Args:
+      params, opt_state: the network and its optimiser state.
+      tx: the optimiser.
+      loss_fn: loss_fn(params, minibatch) -> [] (minibatch: leaves [M, ...]).
+      data: pytree of [N, ...] leaves; N must be a multiple of minibatch_size.
+      key: PRNG key for the shuffles.
+
+    Returns:
+      (params, opt_state, mean minibatch loss over the phase).
+    """
+    n = jax.tree.leaves(data)[0].shape[0]
+    if n % minibatch_size:
+        raise ValueError(f"{n} samples do not split into minibatches of {minibatch_size}")
+    perms = jax.vmap(lambda k: jax.random.permutation(k, n))(jax.random.split(key, epochs))
+    idx = perms.reshape(epochs * (n // minibatch_size), minibatch_size)
+
+    def step(carry, i):
+        p, s = carry
+        loss, g = jax.value_and_grad(loss_fn)(p, jax.tree.map(lambda a: a[i], data))
+        updates, s = tx.update(g, s, p)
+        return (optax.apply_updates(p, updates), s), loss
+
+    (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), idx)
+    return params, opt_state, jnp.mean(losses)
