@@ -91,6 +91,12 @@ class TrainConfig:
     replay_capacity: int = 1_100_000
     warmup_batches: int = 40
     log_every: int = 5
+    # Host-loop keys (train.py): they change how a run is kept and shown, not what it computes,
+    # so a resume may change them (HOST_KEYS).
+    resume: str = ""  # a run directory to continue from its latest checkpoint
+    checkpoint_every: int = 1  # chunks between checkpoints (one is also written at the end)
+    keep_checkpoints: int = 3
+    progress: str = "auto"  # auto (bar on a terminal, else lines) | bar | lines | off
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     method: MethodConfig = dataclasses.field(default_factory=MethodConfig)
@@ -103,6 +109,9 @@ class TrainConfig:
     def num_iterations(self) -> int:
         """Training iterations (the warm-up is extra): ceil(total_steps / batch)."""
         return -(-self.total_steps // self.batch_size)
+
+
+HOST_KEYS = ("run_dir", "resume", "checkpoint_every", "keep_checkpoints", "progress")
 
 
 def _positive(key: str, value: Any) -> None:
@@ -123,6 +132,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     _choice("method.meta_inner", cfg.method.meta_inner, ("adam", "sgd"))
     _choice("method.model_target", cfg.method.model_target, ("next", "delta"))
     _choice("method.model.optimizer", cfg.method.model.optimizer, ("trust_region", "adam"))
+    _choice("progress", cfg.progress, ("auto", "bar", "lines", "off"))
     for key in (
         "num_seeds",
         "total_steps",
@@ -130,6 +140,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "unroll_length",
         "replay_capacity",
         "log_every",
+        "checkpoint_every",
+        "keep_checkpoints",
     ):
         _positive(key, getattr(cfg, key))
     for key in ("episode_length",):

@@ -61,3 +61,46 @@ def headline(row: dict, total_iterations: int, stream: IO[str] = sys.stdout) -> 
         parts.append(f"model_kl {_fmt(row['model/kl'], '.2e')}")
     parts.append(f"sps {_fmt(row.get('sps'), '.0f')}")
     print("  ".join(parts), file=stream, flush=True)
+
+
+def scalars(row: dict) -> dict[str, float]:
+    """A metric row as TensorBoard scalars: list values become `key/0`, `key/1`, ...; None
+    (a non-finite or missing value) and non-numeric fields are left out."""
+    out = {}
+    for key, value in row.items():
+        if isinstance(value, list):
+            out.update(scalars({f"{key}/{i}": v for i, v in enumerate(value)}))
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            out[key] = float(value)
+    return out
+
+
+class TensorBoardWriter:
+    """Every metric of `metrics.jsonl` as a TensorBoard scalar, x axis = training env steps.
+
+    One event folder per seed, `RUN_DIR/tb/seed_<n>`, so vmapped seeds show as separate runs.
+    `purge_step` (on resume: the checkpoint's env steps + 1) makes TensorBoard drop the
+    events an interrupted run wrote past its checkpoint.
+    """
+
+    def __init__(self, log_dir: str, seeds, purge_step: int | None = None):
+        from tensorboardX import SummaryWriter
+
+        self._writers = {
+            int(s): SummaryWriter(f"{log_dir}/seed_{int(s)}", purge_step=purge_step, flush_secs=30)
+            for s in seeds
+        }
+
+    def write(self, row: dict) -> None:
+        writer = self._writers[row["seed"]]
+        for key, value in scalars(row).items():
+            if key not in ("seed", "env_steps"):
+                writer.add_scalar(key, value, global_step=row["env_steps"])
+
+    def flush(self) -> None:
+        for writer in self._writers.values():
+            writer.flush()
+
+    def close(self) -> None:
+        for writer in self._writers.values():
+            writer.close()

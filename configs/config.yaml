@@ -16,6 +16,10 @@ run_dir: runs/${env.name}_${method.name}_s${seed}
 replay_capacity: 1100000     # App. D: 1.1M, FIFO
 warmup_batches: 40           # App. D: B = 40 batches of the initial policy before training
 log_every: 5                 # iterations per jitted chunk (rounded down to divide the total)
+resume: ""                   # a run directory: continue it from its latest checkpoint
+checkpoint_every: 1          # chunks between checkpoints (and one at the end)
+keep_checkpoints: 3          # the newest N checkpoints are kept
+progress: auto               # auto (a bar on a terminal, plain lines otherwise) | bar | lines | off
 
 ppo:                         # App. D
   gamma: 0.99

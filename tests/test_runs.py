@@ -1,0 +1,222 @@
+"""Runs that survive: real signals to real `python -m amf_jax.train` processes, resume, NaN guard.
+
+All runs share one smoke config (so one XLA compile, then the persistent cache in every
+subprocess): 2 warm-up + 40 training iterations of 128 env steps, chunks of 2 iterations.
+"""
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from amf_jax import checkpoint
+from amf_jax import logging as log_lib
+from amf_jax import train as train_mod
+from amf_jax import trainer as trainer_lib
+
+ARGS = ["env=hopper", "method=amf", "preset=smoke", "total_steps=5120"]
+TOTAL = 42  # iterations, warm-up included
+WALL_CLOCK = ("sps", "compile_s")  # differ between any two runs; every other field must not
+
+
+def _env() -> dict:
+    cache = jax.config.jax_compilation_cache_dir
+    return {
+        **os.environ,
+        "JAX_COMPILATION_CACHE_DIR": cache,
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    }
+
+
+def _cli(*args, env=None, timeout=600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "amf_jax.train", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env or _env(),
+    )
+
+
+def _rows(run_dir) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def _without_wall_clock(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in rows]
+
+
+def _interrupt(run_dir, sig: int, after_iteration: int, *extra) -> tuple[int, str]:
+    """Start a run, send `sig` once it printed the line of `after_iteration`; (rc, stderr)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "amf_jax.train", *ARGS, f"run_dir={run_dir}", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
+    for line in proc.stdout:
+        if line.startswith(f"it {after_iteration}/"):
+            proc.send_signal(sig)
+            break
+    _, err = proc.communicate(timeout=600)
+    return proc.returncode, err
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted run of the shared config (the only one that pays the compile)."""
+    run_dir = tmp_path_factory.mktemp("reference")
+    proc = _cli(*ARGS, f"run_dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def like():
+    """The TrainState's structure, shapes and dtypes, for restoring checkpoints here."""
+    cfg = train_mod.load_config(ARGS)
+    return jax.eval_shape(trainer_lib.make_trainer(cfg).init, jax.random.PRNGKey(0))
+
+
+@pytest.mark.slow
+def test_reference_run_writes_rows_checkpoints_and_run_info(reference):
+    rows = _rows(reference)
+    assert [r["iteration"] for r in rows] == list(range(3, TOTAL + 1))
+    assert rows[-1]["env_steps"] == 5120
+    # checkpoint_every=1, keep_checkpoints=3: the last three chunk boundaries.
+    steps = sorted(int(p.name) for p in (reference / "checkpoints").iterdir())
+    assert steps == [TOTAL - 4, TOTAL - 2, TOTAL]
+    info = json.loads((reference / "run_info.json").read_text())["starts"]
+    assert len(info) == 1 and info[0]["amf_jax"] and info[0]["resumed_at_iteration"] is None
+    assert (reference / "tb" / "seed_0").is_dir()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "sig, extra, rc",
+    [
+        # checkpoint_every=7: the signal, not the schedule, writes the checkpoint it resumes from.
+        (signal.SIGINT, ["checkpoint_every=7"], 130),
+        (signal.SIGTERM, [], 143),
+        # kill -9: no handler runs; the last chunk-boundary checkpoint is at most one chunk old.
+        (signal.SIGKILL, [], -9),
+    ],
+    ids=["sigint", "sigterm", "sigkill"],
+)
+def test_interrupted_then_resumed_run_writes_the_uninterrupted_rows(
+    reference, tmp_path, sig, extra, rc
+):
+    run_dir = tmp_path / "run"
+    code, err = _interrupt(run_dir, sig, 8, *extra)
+    assert code == rc, err[-3000:]
+    stopped_at = checkpoint.latest_step(run_dir)
+    assert 8 <= stopped_at < TOTAL, "the signal came too late to test a resume"
+    if sig != signal.SIGKILL:
+        assert f"checkpoint at iteration {stopped_at}" in err and "resume=" in err
+    partial = _rows(run_dir)
+    assert partial[-1]["iteration"] >= stopped_at
+    proc = _cli(f"resume={run_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"resumed at iteration {stopped_at}" in proc.stdout
+    got, want = _rows(run_dir), _rows(reference)
+    assert [r["iteration"] for r in got] == [r["iteration"] for r in want]
+    # Bit for bit: JSON floats round-trip exactly, so == compares the float32 values.
+    assert _without_wall_clock(got) == _without_wall_clock(want)
+    starts = json.loads((run_dir / "run_info.json").read_text())["starts"]
+    assert [s["resumed_at_iteration"] for s in starts] == [None, stopped_at]
+
+
+@pytest.mark.slow
+def test_resume_with_a_different_config_refuses_naming_the_keys(reference):
+    proc = _cli(*ARGS, "ppo.clip=0.3", "seed=1", f"resume={reference}", timeout=300)
+    assert proc.returncode == 2
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("amf_jax.train: bad config: resume: ")
+    assert "ppo.clip (run: 0.2, now: 0.3)" in last and "seed (run: 0, now: 1)" in last
+    assert "total_steps" not in last and "run_dir" not in last
+    # Host-loop keys may change on resume; the run is finished, so nothing more is written.
+    proc = _cli(*ARGS, "checkpoint_every=3", "progress=off", f"resume={reference}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert [r["iteration"] for r in _rows(reference)] == list(range(3, TOTAL + 1))
+
+
+@pytest.mark.slow
+def test_nan_stops_the_run_naming_the_quantity_and_keeps_the_last_good_checkpoint(
+    reference, tmp_path, like
+):
+    run_dir = tmp_path / "run"
+    env = {**_env(), train_mod.POISON_ENV: "10"}
+    proc = _cli(*ARGS, f"run_dir={run_dir}", env=env)
+    assert proc.returncode == 3, proc.stderr[-3000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    # The policy is NaN from iteration 11 on: the rollout's rewards and the losses say so.
+    assert last.startswith("amf_jax.train: stopped: non-finite ")
+    # Named in phase order: the model phase (run first) is still finite, the rollout is not.
+    assert last.startswith("amf_jax.train: stopped: non-finite rollout/extrinsic_mean, ")
+    assert "at iteration 11 (seed 0)" in last and "model/" not in last
+    assert f"last good checkpoint: iteration 10 in {run_dir}" in last
+    assert checkpoint.latest_step(run_dir) == 10
+    state, record = checkpoint.load(run_dir, like)
+    assert record == {"iteration": 10, "env_steps": 8 * 128}
+    assert checkpoint.first_nonfinite(jax.device_get(state)) is None
+    assert int(state.iteration) == 10
+    # The rows before the NaN equal the reference's.
+    rows = _rows(run_dir)
+    want = [r for r in _rows(reference) if r["iteration"] <= 10]
+    assert _without_wall_clock(rows[: len(want)]) == _without_wall_clock(want)
+
+
+def test_first_nonfinite_names_the_leaf_path():
+    tree = {"policy": {"w": np.ones(3), "b": np.array([0.0, np.inf])}, "n": np.arange(3)}
+    assert checkpoint.first_nonfinite(tree) == "policy.b"
+    assert checkpoint.first_nonfinite({"a": np.zeros(2)}) is None
+
+
+def test_config_diff_lists_changed_leaves_but_not_host_keys():
+    saved = {"seed": 0, "run_dir": "a", "resume": "", "ppo": {"clip": 0.2, "hidden": [64, 64]}}
+    now = {"seed": 0, "run_dir": "b", "resume": "a", "ppo": {"clip": 0.2, "hidden": (64, 32)}}
+    assert train_mod._config_diff(saved, now) == ["ppo.hidden (run: [64, 64], now: (64, 32))"]
+
+
+def _events(folder) -> list:
+    """Read a TensorBoard event file (TFRecord framing: u64 length, u32 crc, data, u32 crc)."""
+    from tensorboardX.proto import event_pb2
+
+    (path,) = folder.glob("events.out.tfevents.*")
+    data, events, pos = path.read_bytes(), [], 0
+    while pos < len(data):
+        (n,) = struct.unpack("<Q", data[pos : pos + 8])
+        event = event_pb2.Event()
+        event.ParseFromString(data[pos + 12 : pos + 12 + n])
+        events.append(event)
+        pos += 12 + n + 4
+    return events
+
+
+def test_tensorboard_writes_every_scalar_per_seed(tmp_path):
+    board = log_lib.TensorBoardWriter(str(tmp_path), [3, 4])
+    for seed in (3, 4):
+        board.write({"seed": seed, "env_steps": 128, "amf/q": [0.25, 0.75], "ppo/kl": 0.5 * seed})
+        board.write({"seed": seed, "env_steps": 256, "amf/q": [0.5, 0.5], "ppo/kl": None})
+    board.close()
+    for seed in (3, 4):
+        got = sorted(
+            (e.step, v.tag, v.simple_value)
+            for e in _events(tmp_path / f"seed_{seed}")
+            for v in e.summary.value
+        )
+        assert got == [
+            (128, "amf/q/0", 0.25),
+            (128, "amf/q/1", 0.75),
+            (128, "ppo/kl", 0.5 * seed),
+            (256, "amf/q/0", 0.5),
+            (256, "amf/q/1", 0.5),
+        ]
