@@ -57,7 +57,7 @@ def counts_with_batch(state: HashState, s: jax.Array) -> jax.Array:
     s [N, O] -> [N] int32, each >= 1.
     """
     b = buckets(state, s)  # [N, R]
-    table = jnp.take_along_axis(state.counts.T, b.T, axis=1).T  # counts[r, b[n, r]] -> [N, R]
+    table = state.counts[jnp.arange(b.shape[1])[None, :], b]  # counts[r, b[n, r]] -> [N, R]
     in_batch = jnp.sum(b[:, None, :] == b[None, :, :], axis=1)  # [N, R]
     return jnp.min(table + in_batch, axis=1)
 
