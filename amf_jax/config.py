@@ -4,6 +4,9 @@ Every hyperparameter of the paper's App. D is a field here with the paper's valu
 """
 
 import dataclasses
+import difflib
+import types
+import typing
 from typing import Any
 
 from amf_jax import dynamics, envs
@@ -192,18 +195,77 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     return cfg
 
 
+def key_paths(cls=None, prefix: str = "") -> list[str]:
+    """Every leaf key of the config schema, dotted: `num_envs`, `method.model.kappa`, ..."""
+    out = []
+    for f in dataclasses.fields(cls or TrainConfig):
+        if dataclasses.is_dataclass(f.type):
+            out += key_paths(f.type, f"{prefix}{f.name}.")
+        else:
+            out.append(f"{prefix}{f.name}")
+    return out
+
+
+def unknown_key(key: str, allowed: list[str]) -> ConfigError:
+    """ConfigError for a key not in the schema, suggesting the nearest valid key (difflib):
+    the closest of the keys at the same level (`allowed`) or of all leaf keys by last part."""
+    parent, _, name = key.rpartition(".")
+    ratio = lambda a, b: difflib.SequenceMatcher(None, a, b).ratio()  # noqa: E731
+    options = [(ratio(name, a), f"{parent}.{a}" if parent else a) for a in allowed]
+    options += [(ratio(name, p.rpartition(".")[2]), p) for p in key_paths()]
+    options += [(ratio(key, p), p) for p in key_paths()]
+    best, near = max(options, default=(0.0, ""))
+    hint = f"did you mean {near!r}? " if best >= 0.6 else ""
+    listed = f"allowed: {', '.join(sorted(allowed))}" if allowed else ""
+    return ConfigError(key, f"unknown key; {hint}{listed}".strip())
+
+
+def _typed(key: str, value: Any, ftype: Any) -> Any:
+    """`value` as the field type `ftype` (int, float, str, bool, tuple[int, ...], X | None);
+    ConfigError naming the key otherwise. Integral floats (3e6) become ints."""
+    if isinstance(ftype, types.UnionType):
+        options = typing.get_args(ftype)
+        if value is None and type(None) in options:
+            return None
+        ftype = next(t for t in options if t is not type(None))
+    origin = typing.get_origin(ftype)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(key, f"expected a list, got {value!r}")
+        item = typing.get_args(ftype)[0]
+        return tuple(_typed(f"{key}[{i}]", v, item) for i, v in enumerate(value))
+    if ftype is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f"expected true or false, got {value!r}")
+        return value
+    if ftype is int:
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigError(key, f"expected an integer, got {value!r}")
+        return value
+    if ftype is float:
+        if not isinstance(value, int | float) or isinstance(value, bool):
+            raise ConfigError(key, f"expected a number, got {value!r}")
+        return float(value)
+    if ftype is str and not isinstance(value, str):
+        raise ConfigError(key, f"expected a string, got {value!r}")
+    return value
+
+
 def _build(cls, values: dict, prefix: str):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
     for name, value in values.items():
         if name not in fields:
-            key = f"{prefix}{name}"
-            raise ConfigError(key, f"unknown key; allowed: {', '.join(sorted(fields))}")
+            raise unknown_key(f"{prefix}{name}", list(fields))
         ftype = fields[name].type
         if dataclasses.is_dataclass(ftype):
+            if value is not None and not isinstance(value, dict):
+                raise ConfigError(f"{prefix}{name}", f"expected a group of keys, got {value!r}")
             value = _build(ftype, value or {}, f"{prefix}{name}.")
-        elif isinstance(value, list):
-            value = tuple(value)
+        else:
+            value = _typed(f"{prefix}{name}", value, ftype)
         kwargs[name] = value
     return cls(**kwargs)
 

@@ -39,6 +39,11 @@ def group_choices(group: str) -> list[str]:
     return sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml"))
 
 
+# Overrides that are not keys of the schema: Hydra's own, additions (checked by config._build),
+# deletions, and the per-environment tables of the method YAMLs.
+_NOT_SCHEMA = ("+", "~", "hydra.", "method_table")
+
+
 def load_config(overrides: list[str] | None = None) -> config_lib.TrainConfig:
     """Compose the YAML configs with Hydra overrides into a validated TrainConfig.
 
@@ -58,11 +63,16 @@ def load_config(overrides: list[str] | None = None) -> config_lib.TrainConfig:
         for key, value in pairs.items():
             values[key] = yaml.safe_load(value) if key not in ("resume", "run_dir") else value
         return config_lib.from_dict(values)
+    paths = config_lib.key_paths()
     for item in overrides:
         key, sep, value = item.partition("=")
         if sep and key in GROUPS and value not in group_choices(key):
             allowed = ", ".join(group_choices(key))
             raise config_lib.ConfigError(key, f"unknown value {value!r}; allowed: {allowed}")
+        if sep and key not in GROUPS and key not in paths and not key.startswith(_NOT_SCHEMA):
+            parent = key.rpartition(".")[0]
+            level = [p[len(parent) + 1 :] if parent else p for p in paths if p.startswith(parent)]
+            raise config_lib.unknown_key(key, sorted({p.partition(".")[0] for p in level}))
     try:
         with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
             composed = compose("config", overrides=overrides)

@@ -70,7 +70,19 @@ def test_paper_defaults_are_app_d():
         (["method.model.minibatch_size=100"], "method.model.minibatch_size", "does not divide"),
         (["method.fusion=median"], "method.fusion", "min"),
         (["+foo=1"], "foo", "unknown key"),
-        (["foo=1"], "overrides", "foo"),
+        (["foo=1"], "foo", "unknown key"),
+        (["num_env=8"], "num_env", "did you mean 'num_envs'?"),
+        (["ppo.clp=0.1"], "ppo.clp", "did you mean 'ppo.clip'?"),
+        (["method.model.kapa=1"], "method.model.kapa", "did you mean 'method.model.kappa'?"),
+        (["+num_model=3"], "num_model", "did you mean 'method.num_models'?"),
+        (["metod.num_models=3"], "metod.num_models", "did you mean 'method.num_models'?"),
+        (["total_steps=abc"], "total_steps", "expected an integer, got 'abc'"),
+        (["num_envs=2.5"], "num_envs", "expected an integer, got 2.5"),
+        (["ppo.clip=wide"], "ppo.clip", "expected a number"),
+        (["ppo.hidden=[64,x]"], "ppo.hidden[1]", "expected an integer"),
+        (["env.name=[1]"], "env.name", "expected a string"),
+        (["checkpoint_every=0"], "checkpoint_every", "> 0"),
+        (["progress=fancy"], "progress", "allowed: auto, bar, lines, off"),
     ],
 )
 def test_bad_values_name_the_key_and_what_is_allowed(overrides, key, allowed):
@@ -79,6 +91,12 @@ def test_bad_values_name_the_key_and_what_is_allowed(overrides, key, allowed):
     assert err.value.key == key
     assert allowed in str(err.value)
     assert "\n" not in str(err.value)
+
+
+def test_integral_floats_are_ints_and_ints_are_floats():
+    cfg = train.load_config(["total_steps=3e6", "ppo.clip=1"])
+    assert cfg.total_steps == 3_000_000 and isinstance(cfg.total_steps, int)
+    assert cfg.ppo.clip == 1.0 and isinstance(cfg.ppo.clip, float)
 
 
 def test_cli_bad_config_is_one_line_exit_2_no_traceback():
