@@ -1,0 +1,254 @@
+"""Plots of finished or running runs: `python -m amf_jax.plot RUN_DIR... [--out DIR]`.
+
+Writes PNGs (matplotlib, Agg):
+
+- `learning_curves.png`: the undelayed extrinsic return (mean of the last 100 episodes, the
+  paper's metric) against training env steps, mean and ±σ band over seeds, one line per
+  group of runs, one panel per environment (paper Fig. 2).
+- `alpha.png`: the meta-learned α against env steps, mean ± σ over seeds (Fig. 3a), for the
+  groups that log `amf/alpha` and learn it.
+- `return_vs_k.png`, when runs of one environment differ in `method.num_models` (PPO counts
+  as K = 0): the final return (mean of each seed's last `FINAL_ROWS` rows) against K, mean ± σ
+  over seeds (Fig. 3c–d).
+
+Runs are grouped by their `config.yaml` with the keys that don't change the experiment left
+out (`IGNORED`: seed, run_dir, host-loop keys), never by folder names; a run with
+`num_seeds > 1` brings all its seeds (the `seed` field of its rows). A group's label is its
+method and the keys whose values differ between the groups shown. Seeds of a group are
+compared at the env steps all of them reached.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+IGNORED = (
+    "seed",
+    "num_seeds",
+    "run_dir",
+    "resume",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "progress",
+    "log_every",
+    "num_devices",
+)
+FINAL_ROWS = 5
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def load_run(run_dir: str | Path) -> tuple[dict, dict[int, list[dict]]]:
+    """(flat config, {seed: rows}) of a run directory (config.yaml and metrics.jsonl)."""
+    run_dir = Path(run_dir)
+    config = _flatten(yaml.safe_load((run_dir / "config.yaml").read_text()))
+    seeds: dict[int, list[dict]] = {}
+    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
+        if line.strip():
+            row = json.loads(line)
+            seeds.setdefault(int(row.get("seed", config.get("seed", 0))), []).append(row)
+    return config, seeds
+
+
+def group_runs(run_dirs) -> list[dict]:
+    """Groups of runs with equal configs (IGNORED keys aside), in the order first seen.
+
+    Each: {"config": flat config, "seeds": {(run_dir, seed): rows}, "label": str}.
+    """
+    groups: dict[tuple, dict] = {}
+    for run_dir in run_dirs:
+        config, seeds = load_run(run_dir)
+        key = tuple(sorted((k, repr(v)) for k, v in config.items() if k not in IGNORED))
+        group = groups.setdefault(key, {"config": config, "seeds": {}})
+        for seed, rows in seeds.items():
+            group["seeds"][(str(run_dir), seed)] = rows
+    out = list(groups.values())
+    keys = sorted({k for g in out for k in g["config"] if k not in IGNORED})
+    varying = [
+        k
+        for k in keys
+        if k not in ("method.name", "env.name") and len({repr(g["config"].get(k)) for g in out}) > 1
+    ]
+    for g in out:
+        extra = ", ".join(f"{k}={_short(g['config'].get(k))}" for k in varying)
+        g["label"] = g["config"].get("method.name", "?") + (f" ({extra})" if extra else "")
+    return out
+
+
+def _short(value) -> str:
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
+def curve(group: dict, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(env_steps [T], mean [T], std [T], seeds) of metric `key` over the group's seeds, at
+    the env steps every seed reached; None (non-finite) values are left out of the mean."""
+    series = []
+    for rows in group["seeds"].values():
+        values = {
+            r["env_steps"]: np.nan if r.get(key) is None else float(r[key])
+            for r in rows
+            if key in r
+        }
+        series.append(values)
+    steps = sorted(set.intersection(*(set(s) for s in series))) if series else []
+    y = np.array([[s[t] for t in steps] for s in series], dtype=float).reshape(len(series), -1)
+    with np.errstate(invalid="ignore"), _quiet():
+        mean, std = np.nanmean(y, axis=0), np.nanstd(y, axis=0)
+    return np.asarray(steps, dtype=float), mean, std, len(series)
+
+
+def final_return(group: dict, rows: int = FINAL_ROWS) -> np.ndarray:
+    """Each seed's mean episode return over its last `rows` rows. -> [seeds]."""
+    out = []
+    for seed_rows in group["seeds"].values():
+        tail = [
+            r["episode_return"] for r in seed_rows[-rows:] if r.get("episode_return") is not None
+        ]
+        out.append(np.mean(tail) if tail else np.nan)
+    return np.asarray(out, dtype=float)
+
+
+class _quiet:
+    def __enter__(self):
+        import warnings
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        self._ctx.__exit__(*exc)
+
+
+def _by_env(groups: list[dict]) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    for g in groups:
+        out.setdefault(str(g["config"].get("env.name", "?")), []).append(g)
+    return out
+
+
+def _panels(plt, n: int):
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return fig, list(axes.flat[:n])
+
+
+def _band_plot(plt, groups: list[dict], key: str, ylabel: str, path: Path) -> Path | None:
+    envs = {e: [g for g in gs if curve(g, key)[0].size] for e, gs in _by_env(groups).items()}
+    envs = {e: gs for e, gs in envs.items() if gs}
+    if not envs:
+        return None
+    fig, axes = _panels(plt, len(envs))
+    for ax, (env, gs) in zip(axes, envs.items(), strict=True):
+        for g in gs:
+            x, mean, std, n = curve(g, key)
+            (line,) = ax.plot(x, mean, lw=1.6, label=f"{g['label']} [{n} seed{'s' * (n > 1)}]")
+            ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_title(env)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(ylabel)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _k_plot(plt, groups: list[dict], path: Path) -> Path | None:
+    panels = {}
+    for env, gs in _by_env(groups).items():
+        ks = {}
+        for g in gs:
+            k = (
+                0
+                if g["config"].get("method.name") == "ppo"
+                else g["config"].get("method.num_models")
+            )
+            if k is not None:
+                ks.setdefault(int(k), []).append(final_return(g))
+        if len(ks) > 1:
+            panels[env] = {k: np.concatenate(v) for k, v in sorted(ks.items())}
+    if not panels:
+        return None
+    fig, axes = _panels(plt, len(panels))
+    for ax, (env, ks) in zip(axes, panels.items(), strict=True):
+        k = np.array(list(ks))
+        with _quiet():
+            mean = np.array([np.nanmean(v) for v in ks.values()])
+            std = np.array([np.nanstd(v) for v in ks.values()])
+        ax.errorbar(k, mean, yerr=std, fmt="o-", capsize=4)
+        ax.set_xticks(k)
+        ax.set_title(env)
+        ax.set_xlabel("K (number of models; 0 = PPO)")
+        ax.set_ylabel(f"final return (last {FINAL_ROWS} rows)")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot(run_dirs, out_dir: str | Path) -> list[Path]:
+    """Draw every plot that the runs support into `out_dir`; returns the PNG paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    groups = group_runs(run_dirs)
+    learns_alpha = [
+        g
+        for g in groups
+        if g["config"].get("method.name") != "ppo" and g["config"].get("method.fusion") == "alpha"
+    ]
+    paths = [
+        _band_plot(
+            plt,
+            groups,
+            "episode_return",
+            "return (last 100 episodes)",
+            out_dir / "learning_curves.png",
+        ),
+        _band_plot(plt, learns_alpha, "amf/alpha", "α", out_dir / "alpha.png"),
+        _k_plot(plt, groups, out_dir / "return_vs_k.png"),
+    ]
+    return [p for p in paths if p is not None]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m amf_jax.plot", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("runs", nargs="+", help="run directories (config.yaml + metrics.jsonl)")
+    parser.add_argument("--out", help="folder for the PNGs (default: the first run directory)")
+    args = parser.parse_args(argv)
+    missing = [r for r in args.runs if not (Path(r) / "metrics.jsonl").exists()]
+    if missing:
+        print(f"amf_jax.plot: no metrics.jsonl in {', '.join(missing)}", file=sys.stderr)
+        return 2
+    for path in plot(args.runs, args.out or args.runs[0]):
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

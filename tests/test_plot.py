@@ -1,0 +1,97 @@
+"""`python -m amf_jax.plot`: grouping by config, mean ± σ over seeds, the PNGs (no training)."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from amf_jax import plot
+
+
+def _run(path, method, k, seeds, alpha_scale=1.0, offset=0.0):
+    """A synthetic run: config.yaml like the trainer's, 4 rows per seed in metrics.jsonl."""
+    path.mkdir(parents=True)
+    config = {
+        "seed": seeds[0],
+        "num_seeds": len(seeds),
+        "run_dir": str(path),
+        "env": {"name": "hopper", "delay": 40},
+        "ppo": {"hidden": [64, 64]},
+        "method": {"name": method, "num_models": k, "fusion": "alpha"},
+    }
+    (path / "config.yaml").write_text(yaml.safe_dump(config))
+    rows = []
+    for seed in seeds:
+        for i in range(1, 5):
+            ret = None if i == 1 and seed == 0 else offset + 10.0 * i + seed
+            rows.append(
+                {
+                    "seed": seed,
+                    "iteration": i,
+                    "env_steps": 128 * i,
+                    "episode_return": ret,
+                    "amf/alpha": alpha_scale * i * (seed + 1),
+                }
+            )
+    (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return path
+
+
+@pytest.fixture
+def runs(tmp_path):
+    # Folder names say nothing true: grouping must come from config.yaml.
+    return [
+        _run(tmp_path / "k3_a", "amf", 2, [0, 1]),  # one run, two vmapped seeds
+        _run(tmp_path / "k2_b", "amf", 2, [2]),
+        _run(tmp_path / "x", "amf", 3, [0, 1], offset=100.0),
+        _run(tmp_path / "y", "ppo", 2, [0, 1], offset=-5.0),
+    ]
+
+
+def test_groups_come_from_configs_not_folder_names(runs):
+    groups = plot.group_runs(runs)
+    assert [g["label"] for g in groups] == [
+        "amf (method.num_models=2)",
+        "amf (method.num_models=3)",
+        "ppo (method.num_models=2)",
+    ]
+    assert [len(g["seeds"]) for g in groups] == [3, 2, 2]
+
+
+def test_curve_is_mean_and_std_over_seeds_with_missing_values_left_out(runs):
+    group = plot.group_runs(runs)[0]  # seeds 0, 1, 2; seed 0 has no return at step 128
+    x, mean, std, n = plot.curve(group, "episode_return")
+    assert n == 3 and list(x) == [128, 256, 384, 512]
+    np.testing.assert_allclose(mean, [11.5, 21.0, 31.0, 41.0])  # (11+12)/2, (20+21+22)/3, ...
+    np.testing.assert_allclose(std, [0.5, np.std([0, 1, 2])] + [np.std([0, 1, 2])] * 2)
+    _, alpha, _, _ = plot.curve(group, "amf/alpha")
+    np.testing.assert_allclose(alpha, np.arange(1, 5) * 2.0)  # mean of (seed + 1) = 2
+
+
+def test_final_return_vs_k(runs):
+    groups = plot.group_runs(runs)
+    np.testing.assert_allclose(plot.final_return(groups[1], rows=2), [135.0, 136.0])
+
+
+def test_cli_writes_the_three_pngs(runs, tmp_path, capsys):
+    out = tmp_path / "plots"
+    assert plot.main([str(r) for r in runs] + ["--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["alpha.png", "learning_curves.png", "return_vs_k.png"]
+    for name in names:
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert capsys.readouterr().out.split() == [
+        str(out / n) for n in ("learning_curves.png", "alpha.png", "return_vs_k.png")
+    ]
+
+
+def test_no_k_plot_when_runs_share_k(runs, tmp_path):
+    paths = plot.plot(runs[:2], tmp_path / "p")
+    assert sorted(p.name for p in paths) == ["alpha.png", "learning_curves.png"]
+
+
+def test_missing_metrics_is_an_error(tmp_path, capsys):
+    assert plot.main([str(tmp_path)]) == 2
+    assert "no metrics.jsonl" in capsys.readouterr().err
