@@ -87,6 +87,7 @@ class MethodConfig:
 class TrainConfig:
     seed: int = 0
     num_seeds: int = 1
+    num_devices: int = 1
     total_steps: int = 3_000_000
     num_envs: int = 16
     unroll_length: int = 128
@@ -138,6 +139,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     _choice("progress", cfg.progress, ("auto", "bar", "lines", "off"))
     for key in (
         "num_seeds",
+        "num_devices",
         "total_steps",
         "num_envs",
         "unroll_length",
@@ -149,6 +151,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         _positive(key, getattr(cfg, key))
     for key in ("episode_length",):
         _positive(f"env.{key}", getattr(cfg.env, key))
+    if cfg.num_envs % cfg.num_devices:
+        raise ConfigError(
+            "num_devices", f"{cfg.num_devices} does not divide num_envs = {cfg.num_envs}"
+        )
     if cfg.env.delay < 0:
         raise ConfigError("env.delay", f"must be >= 0, got {cfg.env.delay}")
     if cfg.warmup_batches < 0:

@@ -29,6 +29,7 @@ import yaml
 from amf_jax import checkpoint, progress
 from amf_jax import config as config_lib
 from amf_jax import logging as log_lib
+from amf_jax import parallel
 from amf_jax import trainer as trainer_lib
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -304,7 +305,8 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
         done = int(record["iteration"])
         _truncate_metrics(metrics_path, done)
         purge = int(record["env_steps"]) + 1
-    state = jax.device_put(host)
+    # Data parallel: environments split over num_devices devices, the rest replicated.
+    state = parallel.place(jax.device_put(host), cfg.num_devices, 0 if cfg.num_seeds == 1 else 1)
     del host
     compiled = jax.jit(chunk_fn, donate_argnums=0).lower(state).compile()
     compile_s = time.perf_counter() - t0

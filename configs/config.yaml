@@ -9,6 +9,7 @@ defaults:
 
 seed: 0
 num_seeds: 1                 # seeds trained side by side (vmap), seed, seed+1, ...
+num_devices: 1               # data-parallel over this many local devices (envs split)
 total_steps: ${env.budget}   # training env steps; the replay warm-up is extra (App. D)
 num_envs: 16                 # num_envs * unroll_length = the PPO batch L (2048 in the paper)
 unroll_length: 128

@@ -1,0 +1,237 @@
+"""Env steps per second of the raw simulator, this trainer (ppo, amf K=2, K=3) and Brax's PPO.
+
+    python benchmarks/throughput.py                 # CPU, paper settings, delayed Hopper
+    python benchmarks/throughput.py --device gpu --preset fast
+
+All in one process and one run, so the ratios share the machine's load:
+(a) raw: the vmapped delayed MJX env with random actions, `--unroll` steps per call (the floor);
+(b) `method=ppo`, (c) `method=amf` with K = 2 and K = 3: one jitted chunk of `--iterations`
+    training iterations, after the warm-up;
+(d) Brax's own PPO (`brax.training.agents.ppo.train`) at matched settings: the same MJX env and
+    solver (without the delay wrapper, which Brax's training wrappers would double), num_envs,
+    2048 env steps per iteration (batch_size=1 × num_minibatches=32 unrolls of 64... see
+    `--brax-*`), 10 epochs of 32 minibatches of 64, MLP(64, 64) tanh networks. Brax 0.14.2
+    calls `jax.device_put_replicated`, which JAX removed; this script provides it (here only,
+    never in the package) before importing Brax.
+Compile time and steady-state rate are reported separately. JSON goes to
+benchmarks/results/throughput_<platform>.json with machine, device, versions and git commit.
+"""
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_env import _make_rollout  # noqa: E402
+
+from amf_jax import envs  # noqa: E402
+from amf_jax import train as train_mod  # noqa: E402
+from amf_jax import trainer as trainer_lib  # noqa: E402
+
+
+def _median_time(fn, *args, repeats):
+    times = []
+    out = None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+    return out, statistics.median(times)
+
+
+def bench_raw(cfg, repeats):
+    env = envs.make_env(
+        cfg.env.name,
+        delay=cfg.env.delay,
+        episode_length=cfg.env.episode_length,
+        solver_iterations=cfg.env.solver_iterations,
+        ls_iterations=cfg.env.ls_iterations,
+    )
+    keys = jax.random.split(jax.random.PRNGKey(0), cfg.num_envs)
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(jax.jit(jax.vmap(env.reset))(keys))
+    rollout = jax.jit(_make_rollout(env, cfg.unroll_length))
+    key = jax.random.PRNGKey(1)
+    compiled = rollout.lower(state, key).compile()
+    compile_s = time.perf_counter() - t0
+    state, _ = jax.block_until_ready(compiled(state, key))
+    _, run_s = _median_time(compiled, state, key, repeats=repeats)
+    return {"compile_s": compile_s, "sps": cfg.batch_size / run_s}
+
+
+def bench_trainer(cfg, iterations, repeats):
+    trainer = trainer_lib.make_trainer(cfg)
+    t0 = time.perf_counter()
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    # Past the warm-up, so every iteration of the chunk learns.
+    state = state._replace(iteration=state.iteration + cfg.warmup_batches)
+
+    def chunk(state):
+        return jax.lax.scan(lambda s, _: trainer.iteration(s), state, None, length=iterations)
+
+    compiled = jax.jit(chunk).lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    state, _ = jax.block_until_ready(compiled(state))  # first call: buffers, autotuning
+    _, run_s = _median_time(lambda s: compiled(s)[1], state, repeats=repeats)
+    return {"compile_s": compile_s, "sps": iterations * cfg.batch_size / run_s}
+
+
+def _install_device_put_replicated():
+    """Brax 0.14.2's PPO calls jax.device_put_replicated (removed from JAX): provide it."""
+    if hasattr(jax, "device_put_replicated"):
+        return
+
+    def device_put_replicated(x, devices):
+        def rep(a):
+            a = jnp.asarray(a)
+            stacked = jnp.stack([a] * len(devices))
+            sharding = jax.sharding.PmapSharding.default(stacked.shape, 0, devices)
+            return jax.device_put(stacked, sharding)
+
+        return jax.tree.map(rep, x)
+
+    jax.device_put_replicated = device_put_replicated
+
+
+def bench_brax(cfg, iterations):
+    _install_device_put_replicated()
+    import flax.linen as nn
+    from brax import envs as brax_envs
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as brax_ppo
+
+    env = brax_envs.get_environment(cfg.env.name, backend="mjx")
+    env = env.tree_replace(
+        {"sys.opt.iterations": cfg.env.solver_iterations, "sys.opt.ls_iterations": cfg.env.ls_iterations}
+    ) if hasattr(env, "tree_replace") else env
+    unroll = 64
+    num_minibatches = cfg.batch_size // (cfg.ppo.minibatch_size)  # 32 minibatches of 64
+    batch = cfg.ppo.minibatch_size // unroll  # trajectories of 64 steps per minibatch
+    stamps = []
+    t0 = time.perf_counter()
+
+    def progress(step, metrics):
+        stamps.append((step, time.perf_counter() - t0))
+
+    network = functools.partial(
+        ppo_networks.make_ppo_networks,
+        policy_hidden_layer_sizes=tuple(cfg.ppo.hidden),
+        value_hidden_layer_sizes=tuple(cfg.ppo.hidden),
+        activation=nn.tanh,
+    )
+    steps_per_iter = batch * num_minibatches * unroll
+    brax_ppo.train(
+        environment=env,
+        num_timesteps=steps_per_iter * iterations * 2,
+        num_evals=3,
+        episode_length=cfg.env.episode_length,
+        num_envs=cfg.num_envs,
+        unroll_length=unroll,
+        batch_size=batch,
+        num_minibatches=num_minibatches,
+        num_updates_per_batch=cfg.ppo.epochs,
+        network_factory=network,
+        learning_rate=cfg.ppo.policy_lr,
+        entropy_cost=cfg.ppo.ent_coef,
+        discounting=cfg.ppo.gamma,
+        gae_lambda=cfg.ppo.gae_lambda,
+        clipping_epsilon=cfg.ppo.clip,
+        normalize_observations=True,
+        num_eval_envs=cfg.num_envs,
+        progress_fn=progress,
+        seed=0,
+    )
+    # stamps: after the initial eval, after epoch 1 (compile + run), after epoch 2 (run only).
+    (s0, t_a), (s1, t_b), (s2, t_c) = stamps[:3]
+    return {
+        "compile_s": t_b - t_a - (t_c - t_b),
+        "sps": (s2 - s1) / (t_c - t_b),
+        "steps_per_iteration": steps_per_iter,
+        "note": "eval rollouts of num_eval_envs envs are inside Brax's epochs",
+    }
+
+
+def _git_commit():
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="hopper")
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "gpu"))
+    parser.add_argument("--iterations", type=int, default=3, help="iterations per timed chunk")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--skip", nargs="*", default=[], help="parts to skip: raw ppo amf2 amf3 brax")
+    parser.add_argument("--out", default="benchmarks/results")
+    args = parser.parse_args()
+    if jax.devices()[0].platform != args.device:
+        raise SystemExit(f"--device {args.device} but JAX runs on {jax.devices()[0].platform}")
+    base = train_mod.load_config([f"env={args.env}", f"preset={args.preset}"])
+    parts = {
+        "raw": lambda: bench_raw(base, args.repeats * 3),
+        "ppo": lambda: bench_trainer(
+            train_mod.load_config([f"env={args.env}", f"preset={args.preset}", "method=ppo"]),
+            args.iterations,
+            args.repeats,
+        ),
+        "amf2": lambda: bench_trainer(base, args.iterations, args.repeats),
+        "amf3": lambda: bench_trainer(
+            dataclasses.replace(
+                base, method=dataclasses.replace(base.method, num_models=3)
+            ),
+            args.iterations,
+            args.repeats,
+        ),
+        "brax": lambda: bench_brax(base, args.iterations),
+    }
+    results = {}
+    for name, fn in parts.items():
+        if name in args.skip:
+            continue
+        results[name] = fn()
+        print(f"{name:6s} compile {results[name]['compile_s']:7.1f} s   "
+              f"{results[name]['sps']:10.0f} env steps/s", flush=True)
+    device = jax.devices()[0]
+    record = {
+        "env": args.env,
+        "preset": args.preset,
+        "num_envs": base.num_envs,
+        "batch_size": base.batch_size,
+        "results": results,
+        "machine": platform.node(),
+        "cpu_count": os.cpu_count(),
+        "loadavg": os.getloadavg(),
+        "device": device.device_kind,
+        "platform": device.platform,
+        "versions": {"jax": jax.__version__, "python": platform.python_version()},
+        "git_commit": _git_commit(),
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"throughput_{device.platform}.json").write_text(json.dumps(record, indent=2))
+    if "brax" in results:
+        ref = results["brax"]["sps"]
+        print("ratios to Brax PPO: " + ", ".join(
+            f"{k} {v['sps'] / ref:.2f}x" for k, v in results.items() if k != "brax"
+        ))
+
+
+if __name__ == "__main__":
+    main()
