@@ -20,6 +20,41 @@ class Network(NamedTuple):
     apply: Callable[..., Any]
 
 
+def _gram_schmidt_q(a: jax.Array) -> jax.Array:
+    """Q of the thin QR of a [m, n] (m >= n) with a positive diagonal of R.
+
+    Classical Gram–Schmidt applied twice per column (CGS2), in plain jnp ops: under `vmap`
+    (seeds side by side) a LAPACK QR becomes a batched FFI call, and several of those running
+    at once were seen to deadlock XLA's CPU thread pool on a 2-core machine.
+    """
+    m, n = a.shape
+    cols = jnp.arange(n)
+
+    def column(j, q):
+        v = a[:, j]
+        for _ in range(2):  # re-orthogonalise once: CGS2 is as accurate as Householder here
+            mask = (cols < j).astype(a.dtype)
+            v = v - q @ (mask * (q.T @ v))
+        return q.at[:, j].set(v / jnp.linalg.norm(v))
+
+    return jax.lax.fori_loop(0, n, column, jnp.zeros((m, n), a.dtype))
+
+
+def orthogonal(scale: float = 1.0):
+    """Orthogonal initialiser for [fan_in, fan_out] kernels, as `jax.nn.initializers.orthogonal`
+    draws it (same Gaussian matrix, same sign convention), without a LAPACK call."""
+
+    def init(key, shape, dtype=jnp.float32):
+        n_rows, n_cols = shape
+        tall = (n_cols, n_rows) if n_rows < n_cols else (n_rows, n_cols)
+        q = _gram_schmidt_q(jax.random.normal(key, tall, dtype))
+        if n_rows < n_cols:
+            q = q.T
+        return scale * q
+
+    return init
+
+
 class MLP(nn.Module):
     """Dense layers with tanh between them and a linear output layer."""
 
@@ -30,8 +65,8 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
-            x = jnp.tanh(nn.Dense(width, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)))(x))
-        return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
+            x = jnp.tanh(nn.Dense(width, kernel_init=orthogonal(jnp.sqrt(2.0)))(x))
+        return nn.Dense(self.out, kernel_init=orthogonal(self.out_scale))(x)
 
 
 class _GaussianPolicy(nn.Module):

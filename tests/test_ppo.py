@@ -101,3 +101,14 @@ def test_optimizer_learning_rate_decays_linearly_to_zero():
         steps.append(float(updates))
     # Adam's first steps on a constant gradient are -lr; lr = 1, .75, .5, .25, 0.
     np.testing.assert_allclose(steps, [-1.0, -0.75, -0.5, -0.25, 0.0], atol=1e-4)
+
+
+@pytest.mark.parametrize("shape", [(11, 64), (64, 64), (64, 3), (3, 64)])
+def test_orthogonal_init_matches_lapack_qr_initialiser(shape):
+    key = jax.random.PRNGKey(7)
+    ours = networks.orthogonal(1.5)(key, shape)
+    ref = jax.nn.initializers.orthogonal(1.5)(key, shape)  # LAPACK QR
+    np.testing.assert_allclose(ours, ref, atol=2e-6)
+    small = min(shape)
+    gram = ours.T @ ours if shape[0] >= shape[1] else ours @ ours.T
+    np.testing.assert_allclose(gram, 2.25 * np.eye(small), atol=1e-5)
