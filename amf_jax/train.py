@@ -26,10 +26,9 @@ import jax
 import numpy as np
 import yaml
 
-from amf_jax import checkpoint, progress
+from amf_jax import checkpoint, parallel, progress
 from amf_jax import config as config_lib
 from amf_jax import logging as log_lib
-from amf_jax import parallel
 from amf_jax import trainer as trainer_lib
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"

@@ -112,9 +112,9 @@ def bench_brax(cfg, iterations):
     from brax.training.agents.ppo import train as brax_ppo
 
     env = brax_envs.get_environment(cfg.env.name, backend="mjx")
-    env = env.tree_replace(
-        {"sys.opt.iterations": cfg.env.solver_iterations, "sys.opt.ls_iterations": cfg.env.ls_iterations}
-    ) if hasattr(env, "tree_replace") else env
+    env.sys = env.sys.tree_replace(  # the same solver setting as amf_jax.envs
+        {"opt.iterations": cfg.env.solver_iterations, "opt.ls_iterations": cfg.env.ls_iterations}
+    )
     unroll = 64
     num_minibatches = cfg.batch_size // (cfg.ppo.minibatch_size)  # 32 minibatches of 64
     batch = cfg.ppo.minibatch_size // unroll  # trajectories of 64 steps per minibatch
@@ -178,7 +178,7 @@ def main():
     parser.add_argument("--device", default="cpu", choices=("cpu", "gpu"))
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed chunk")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--skip", nargs="*", default=[], help="parts to skip: raw ppo amf2 amf3 brax")
+    parser.add_argument("--skip", nargs="*", default=[], help="skip: raw ppo amf2 amf3 brax")
     parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args()
     if jax.devices()[0].platform != args.device:
@@ -193,9 +193,7 @@ def main():
         ),
         "amf2": lambda: bench_trainer(base, args.iterations, args.repeats),
         "amf3": lambda: bench_trainer(
-            dataclasses.replace(
-                base, method=dataclasses.replace(base.method, num_models=3)
-            ),
+            dataclasses.replace(base, method=dataclasses.replace(base.method, num_models=3)),
             args.iterations,
             args.repeats,
         ),
@@ -206,8 +204,11 @@ def main():
         if name in args.skip:
             continue
         results[name] = fn()
-        print(f"{name:6s} compile {results[name]['compile_s']:7.1f} s   "
-              f"{results[name]['sps']:10.0f} env steps/s", flush=True)
+        print(
+            f"{name:6s} compile {results[name]['compile_s']:7.1f} s   "
+            f"{results[name]['sps']:10.0f} env steps/s",
+            flush=True,
+        )
     device = jax.devices()[0]
     record = {
         "env": args.env,
@@ -228,9 +229,10 @@ def main():
     (out / f"throughput_{device.platform}.json").write_text(json.dumps(record, indent=2))
     if "brax" in results:
         ref = results["brax"]["sps"]
-        print("ratios to Brax PPO: " + ", ".join(
-            f"{k} {v['sps'] / ref:.2f}x" for k, v in results.items() if k != "brax"
-        ))
+        print(
+            "ratios to Brax PPO: "
+            + ", ".join(f"{k} {v['sps'] / ref:.2f}x" for k, v in results.items() if k != "brax")
+        )
 
 
 if __name__ == "__main__":
