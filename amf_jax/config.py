@@ -58,6 +58,7 @@ class PPOConfig:
     epochs: int = 10
     minibatch_size: int = 64
     max_grad_norm: float = 0.5
+    normalize_reward: bool = True
     hidden: tuple[int, ...] = (64, 64)
 
 

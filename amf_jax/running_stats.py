@@ -31,8 +31,9 @@ def update(stats: RunningStats, x: jax.Array) -> RunningStats:
 
 
 def std(stats: RunningStats, eps: float = 1e-8) -> jax.Array:
+    """Standard deviation of what was seen; 1 until two samples were seen (no scaling)."""
     var = stats.m2 / jnp.maximum(stats.count, 1.0)
-    return jnp.sqrt(var + eps)
+    return jnp.where(stats.count > 1, jnp.sqrt(var + eps), 1.0)
 
 
 def normalize(stats: RunningStats, x: jax.Array, clip: float = 10.0) -> jax.Array:

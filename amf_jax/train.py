@@ -165,6 +165,16 @@ def _git_commit() -> str | None:
     return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
+def _package_version() -> str:
+    """The installed distribution's version, or the package's own when run from a source tree."""
+    try:
+        return importlib.metadata.version("amf_jax")
+    except importlib.metadata.PackageNotFoundError:
+        import amf_jax
+
+        return amf_jax.__version__
+
+
 def _write_run_info(run_dir: Path, resumed_at: int | None) -> None:
     """`run_info.json`: package version, git commit, devices; one entry per start of the run."""
     path = run_dir / "run_info.json"
@@ -173,7 +183,7 @@ def _write_run_info(run_dir: Path, resumed_at: int | None) -> None:
         {
             "time": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "resumed_at_iteration": resumed_at,
-            "amf_jax": importlib.metadata.version("amf_jax"),
+            "amf_jax": _package_version(),
             "git_commit": _git_commit(),
             "jax": jax.__version__,
             "devices": [str(d) for d in jax.devices()],

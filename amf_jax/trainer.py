@@ -46,6 +46,8 @@ class TrainState(NamedTuple):
     meta_opt_state: Any
     intrinsic: Any
     obs_stats: running_stats.RunningStats
+    reward_stats: running_stats.RunningStats
+    discounted_return: jax.Array
     replay: replay.ReplayState
     env_state: Any
     episodes: EpisodeStats
@@ -189,6 +191,8 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
             meta_opt_state=meta_tx.init(module.meta_params(intr_state)),
             intrinsic=intr_state,
             obs_stats=running_stats.init(obs_size),
+            reward_stats=running_stats.init(1),
+            discounted_return=jnp.zeros((cfg.num_envs,)),
             replay=replay.init(cfg.replay_capacity, obs_size, act_size),
             env_state=env_state,
             episodes=EpisodeStats(
@@ -247,21 +251,40 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
             traj,
         )
 
+    def scaled_reward(state: TrainState, reward: jax.Array) -> jax.Array:
+        """The delayed reward divided by the running std of its discounted return, clipped to
+        ±10, as baselines' VecNormalize does for LIRPG (whose code the paper reuses, App. D);
+        β of Table 1 was tuned against rewards of that scale. Off: the raw delayed reward."""
+        if not pcfg.normalize_reward:
+            return reward
+        return jnp.clip(reward / running_stats.std(state.reward_stats)[0], -10.0, 10.0)
+
+    def update_reward_stats(state: TrainState, traj: Trajectory) -> TrainState:
+        def step(ret, x):
+            r_t, done_t = x
+            ret = pcfg.gamma * ret + r_t
+            return ret * (1.0 - done_t), ret
+
+        ret, returns = jax.lax.scan(step, state.discounted_return, (traj.reward, traj.done))
+        stats = running_stats.update(state.reward_stats, returns.reshape(-1, 1))
+        return state._replace(reward_stats=stats, discounted_return=ret)
+
     def make_batch(state: TrainState, traj: Trajectory) -> meta.MetaBatch:
         stats = state.obs_stats
+        reward = scaled_reward(state, traj.reward)
         next_obs = running_stats.normalize(stats, traj.raw_next_obs)
         v = value_net.apply(state.value.params, traj.obs)
         v_next = value_net.apply(state.value.params, next_obs)
         ve = value_net.apply(state.ext_value.params, traj.obs)
         ve_next = value_net.apply(state.ext_value.params, next_obs)
         ext_adv = vmapped_gae(
-            traj.reward, ve, ve_next, traj.termination, traj.truncation, pcfg.gamma, pcfg.gae_lambda
+            reward, ve, ve_next, traj.termination, traj.truncation, pcfg.gamma, pcfg.gae_lambda
         )
         return meta.MetaBatch(
             obs=traj.obs,
             action=traj.action,
             log_prob=traj.log_prob,
-            reward=traj.reward,
+            reward=reward,
             termination=traj.termination,
             truncation=traj.truncation,
             value=v,
@@ -374,6 +397,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
             return s, _zeros_like_shapes(shapes)
 
         state, learn_metrics = jax.lax.cond(warm, skip_learn, learn_phase, state, traj, key_ppo)
+        state = update_reward_stats(state, traj)
         state = state._replace(
             obs_stats=running_stats.update(state.obs_stats, traj.raw_obs.reshape(-1, obs_size)),
             iteration=state.iteration + 1,

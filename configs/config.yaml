@@ -33,4 +33,5 @@ ppo:                         # App. D
   epochs: 10                 # N
   minibatch_size: 64         # L_mini
   max_grad_norm: 0.5
+  normalize_reward: true     # delayed reward / running std of its discounted return (VecNormalize)
   hidden: [64, 64]

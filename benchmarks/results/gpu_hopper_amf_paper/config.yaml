@@ -1,4 +1,6 @@
 seed: 0
+num_seeds: 1
+num_devices: 1
 total_steps: 204800
 num_envs: 16
 unroll_length: 128
@@ -6,6 +8,10 @@ run_dir: /root/out/hopper_amf_paper
 replay_capacity: 1100000
 warmup_batches: 40
 log_every: 10
+resume: ''
+checkpoint_every: 1
+keep_checkpoints: 3
+progress: lines
 env:
   name: hopper
   delay: 40
@@ -26,6 +32,7 @@ ppo:
   epochs: 10
   minibatch_size: 64
   max_grad_norm: 0.5
+  normalize_reward: true
   hidden:
   - 64
   - 64
@@ -53,3 +60,13 @@ method:
     epochs: 4
     optimizer: trust_region
     adam_lr: 0.001
+  meta_lr: null
+  ext_coef: 1.0
+  activation: tanh
+  fusion_hidden: 0
+  h: 0.0
+  feature_size: 64
+  forward_weight: 0.2
+  hash_bits: 32
+  hash_tables: 3
+  hash_buckets: 1048576
