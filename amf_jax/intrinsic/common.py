@@ -82,3 +82,20 @@ def fit(
 
     (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), idx)
     return params, opt_state, jnp.mean(losses)
+
+
+def bonus_method(init: Callable, update: Callable, reward_input: Callable) -> dict:
+    """The contract's fields for a method with one bonus and no meta-parameters.
+
+    reward_input returns [1, T, E]; the "fusion" of one value is the value itself. The state
+    must have a `meta` placeholder field so the meta-parameter structure is fixed.
+    """
+    return dict(
+        init=init,
+        update=update,
+        reward_input=reward_input,
+        fuse=lambda meta_params, inputs: inputs[0],
+        meta_params=lambda state: state.meta,
+        with_meta_params=lambda state, p: state._replace(meta=p),
+        learns_meta=False,
+    )

@@ -52,12 +52,4 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         r = variance(ens.predict(state.models, x))
         return jax.lax.stop_gradient(r.reshape((1,) + traj.reward.shape))
 
-    return dict(
-        init=init,
-        update=update,
-        reward_input=reward_input,
-        fuse=lambda meta_params, inputs: inputs[0],
-        meta_params=lambda state: state.meta,
-        with_meta_params=lambda state, p: state._replace(meta=p),
-        learns_meta=False,
-    )
+    return common.bonus_method(init, update, reward_input)

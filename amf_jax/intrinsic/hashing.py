@@ -102,12 +102,4 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         n = counts_with_batch(state, s)
         return jax.lax.stop_gradient((1.0 / jnp.sqrt(n.astype(jnp.float32))).reshape((1,) + lead))
 
-    return dict(
-        init=init,
-        update=update,
-        reward_input=reward_input,
-        fuse=lambda meta_params, inputs: inputs[0],
-        meta_params=lambda state: state.meta,
-        with_meta_params=lambda state, p: state._replace(meta=p),
-        learns_meta=False,
-    )
+    return common.bonus_method(init, update, reward_input)

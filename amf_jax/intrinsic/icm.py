@@ -114,15 +114,7 @@ def _make(cfg, obs_size: int, action_size: int, h: float | None) -> dict:
         r = e["forward"] if h is None else e["forward"] + h * (e["marginal"] - e["forward"])
         return jax.lax.stop_gradient(r[None])
 
-    return dict(
-        init=init,
-        update=update,
-        reward_input=reward_input,
-        fuse=lambda meta_params, inputs: inputs[0],
-        meta_params=lambda state: state.meta,
-        with_meta_params=lambda state, p: state._replace(meta=p),
-        learns_meta=False,
-    )
+    return common.bonus_method(init, update, reward_input)
 
 
 def make_curiosity(cfg, obs_size: int, action_size: int) -> dict:
