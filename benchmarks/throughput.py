@@ -96,8 +96,10 @@ def _install_device_put_replicated():
         def rep(a):
             a = jnp.asarray(a)
             stacked = jnp.stack([a] * len(devices))
-            sharding = jax.sharding.PmapSharding.default(stacked.shape, 0, devices)
-            return jax.device_put(stacked, sharding)
+            if hasattr(jax.sharding, "PmapSharding"):  # jax 0.10; gone in 0.11
+                sharding = jax.sharding.PmapSharding.default(stacked.shape, 0, devices)
+                return jax.device_put(stacked, sharding)
+            return jax.device_put(stacked, devices[0])  # pmap over one device shards it
 
         return jax.tree.map(rep, x)
 
