@@ -124,7 +124,7 @@ def bench_brax(cfg, iterations):
     t0 = time.perf_counter()
 
     def progress(step, metrics):
-        stamps.append((step, time.perf_counter() - t0))
+        stamps.append((step, time.perf_counter() - t0, metrics.get("training/sps")))
 
     network = functools.partial(
         ppo_networks.make_ppo_networks,
@@ -155,12 +155,14 @@ def bench_brax(cfg, iterations):
         seed=0,
     )
     # stamps: after the initial eval, after epoch 1 (compile + run), after epoch 2 (run only).
-    (s0, t_a), (s1, t_b), (s2, t_c) = stamps[:3]
+    (_, t_a, _), (s1, t_b, _), (s2, t_c, reported) = stamps[:3]
     return {
         "compile_s": t_b - t_a - (t_c - t_b),
         "sps": (s2 - s1) / (t_c - t_b),
+        "sps_brax_reported": None if reported is None else float(reported),
         "steps_per_iteration": steps_per_iter,
-        "note": "eval rollouts of num_eval_envs envs are inside Brax's epochs",
+        "note": "sps: wall time between progress callbacks, which includes Brax's eval rollouts "
+        "(num_eval_envs x episode_length steps); sps_brax_reported: Brax's training/sps",
     }
 
 
