@@ -70,13 +70,7 @@ def play(run_dir: str | Path, seed_index: int = 0, key: int = 0) -> Episode:
     state, record = checkpoint.load(run_dir, jax.eval_shape(init, keys))
     if cfg.num_seeds > 1:
         state = jax.tree.map(lambda x: x[seed_index], state)
-    env = envs.make_env(
-        cfg.env.name,
-        delay=cfg.env.delay,
-        episode_length=cfg.env.episode_length,
-        solver_iterations=cfg.env.solver_iterations,
-        ls_iterations=cfg.env.ls_iterations,
-    )
+    env = trainer_lib.make_env(cfg.env)
     policy = networks.make_policy(env.observation_size, env.action_size, cfg.ppo.hidden)
 
     def episode(params, stats, rng):

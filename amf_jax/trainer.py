@@ -134,16 +134,21 @@ def _zeros_like_shapes(shapes) -> Any:
     return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
 
+def make_env(env_cfg: config_lib.EnvConfig):
+    """The single delayed environment an EnvConfig describes (callers vmap it)."""
+    return envs.make_env(
+        env_cfg.name,
+        delay=env_cfg.delay,
+        episode_length=env_cfg.episode_length,
+        solver_iterations=env_cfg.solver_iterations,
+        ls_iterations=env_cfg.ls_iterations,
+    )
+
+
 def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
     """Wire a validated config into pure trainer functions (vmappable over seeds)."""
     cfg = config_lib.validate(cfg)
-    env = envs.make_env(
-        cfg.env.name,
-        delay=cfg.env.delay,
-        episode_length=cfg.env.episode_length,
-        solver_iterations=cfg.env.solver_iterations,
-        ls_iterations=cfg.env.ls_iterations,
-    )
+    env = make_env(cfg.env)
     obs_size, act_size = env.observation_size, env.action_size
     pcfg = cfg.ppo
     batch = cfg.batch_size

@@ -35,7 +35,6 @@ import jax.numpy as jnp
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_env import _make_rollout  # noqa: E402
 
-from amf_jax import envs  # noqa: E402
 from amf_jax import train as train_mod  # noqa: E402
 from amf_jax import trainer as trainer_lib  # noqa: E402
 
@@ -51,13 +50,7 @@ def _median_time(fn, *args, repeats):
 
 
 def bench_raw(cfg, repeats):
-    env = envs.make_env(
-        cfg.env.name,
-        delay=cfg.env.delay,
-        episode_length=cfg.env.episode_length,
-        solver_iterations=cfg.env.solver_iterations,
-        ls_iterations=cfg.env.ls_iterations,
-    )
+    env = trainer_lib.make_env(cfg.env)
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.num_envs)
     t0 = time.perf_counter()
     state = jax.block_until_ready(jax.jit(jax.vmap(env.reset))(keys))
