@@ -22,21 +22,11 @@ from pathlib import Path
 
 import jax
 
+from amf_jax import config as config_lib
 from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 
-METHODS = [
-    "ppo",
-    "surprise",
-    "amf",
-    "amf_nn",
-    "amf_mse",
-    "curiosity",
-    "hashing",
-    "infogain",
-    "disagreement",
-    "module",
-]
+METHODS = list(config_lib.METHODS)  # every registered method
 
 
 def bench(method: str, overrides: list[str], repeats: int) -> dict:
