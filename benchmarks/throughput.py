@@ -110,9 +110,10 @@ def bench_brax(cfg, iterations):
     env.sys = env.sys.tree_replace(  # the same solver setting as amf_jax.envs
         {"opt.iterations": cfg.env.solver_iterations, "opt.ls_iterations": cfg.env.ls_iterations}
     )
-    unroll = 64
-    num_minibatches = cfg.batch_size // (cfg.ppo.minibatch_size)  # 32 minibatches of 64
-    batch = cfg.ppo.minibatch_size // unroll  # trajectories of 64 steps per minibatch
+    # paper: unrolls of 64, 32 minibatches of 1 x 64; fast: unrolls of 16, 8 of 256 x 16.
+    unroll = min(64, cfg.unroll_length)
+    num_minibatches = cfg.batch_size // cfg.ppo.minibatch_size
+    batch = cfg.ppo.minibatch_size // unroll  # trajectories per minibatch
     stamps = []
     t0 = time.perf_counter()
 
@@ -149,13 +150,18 @@ def bench_brax(cfg, iterations):
     )
     # stamps: after the initial eval, after epoch 1 (compile + run), after epoch 2 (run only).
     (_, t_a, _), (s1, t_b, _), (s2, t_c, reported) = stamps[:3]
+    # Brax's training/sps times its training epoch alone; the wall time between callbacks also
+    # holds an evaluation of num_eval_envs x episode_length steps, which our trainer never runs.
     return {
         "compile_s": t_b - t_a - (t_c - t_b),
-        "sps": (s2 - s1) / (t_c - t_b),
-        "sps_brax_reported": None if reported is None else float(reported),
+        "sps": float(reported),
+        "sps_wall_with_eval": (s2 - s1) / (t_c - t_b),
         "steps_per_iteration": steps_per_iter,
-        "note": "sps: wall time between progress callbacks, which includes Brax's eval rollouts "
-        "(num_eval_envs x episode_length steps); sps_brax_reported: Brax's training/sps",
+        "unroll_length": unroll,
+        "batch_size": batch,
+        "num_minibatches": num_minibatches,
+        "note": "sps: Brax's own training/sps of its second epoch (training only); "
+        "sps_wall_with_eval: wall time between progress callbacks, eval rollouts included",
     }
 
 

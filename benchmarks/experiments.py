@@ -1,0 +1,182 @@
+"""The reproduction runs of benchmarks/results/REPORT.md, by name, so each one is re-runnable.
+
+    python benchmarks/experiments.py --list
+    python benchmarks/experiments.py hopper_amf hopper_ppo --parallel 2 --out runs/report
+    python benchmarks/experiments.py hopper_amf --override preset=smoke num_seeds=2  # a try
+
+Each experiment is one `python -m amf_jax.train` process (10 seeds vmapped, `preset=paper`
+unless it says otherwise). `--parallel N` runs N of them at once on the one device, each with
+a 1/N share of the device memory (their small kernels leave a GPU mostly idle, so runs side
+by side cost less device time than in a row; their wall times then count that sharing, and
+`wall.json` records it). `--deadline S` stops every run still going S seconds after the start
+(SIGTERM, so it checkpoints its last chunk, then SIGKILL after a grace period) and keeps what
+it logged; `--tar FILE` packs the run directories without their checkpoints into one file.
+Each run directory gets `wall.json`: the exact command, device, start and end times, wall
+seconds, whether it finished, and how many runs shared the device.
+"""
+
+import argparse
+import json
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import tarfile
+import time
+from pathlib import Path
+
+SEEDS = "num_seeds=10"
+PAPER = ("preset=paper", SEEDS, "total_steps=1000000", "log_every=8", "checkpoint_every=1000")
+
+# name -> overrides. Budget: 1M env steps for every method (issue 6 allows 1M where 3M does not
+# fit the device time), 488 iterations of 2048 steps; one checkpoint at the end only.
+EXPERIMENTS: dict[str, tuple[str, ...]] = {
+    # 1. The PPO core on undelayed Hopper.
+    "hopper_nodelay_ppo": (*PAPER, "env=hopper", "env.delay=0", "method=ppo"),
+    # 2. Fig. 2: delayed Hopper and Walker2d.
+    **{
+        f"{env}_{method}": (*PAPER, f"env={env}", f"method={method}")
+        for env in ("hopper", "walker2d")
+        for method in ("ppo", "surprise", "amf", "curiosity", "hashing", "disagreement")
+    },
+    # 3. Fig. 3a: alpha on delayed HalfCheetah.
+    "halfcheetah_amf": (*PAPER, "env=halfcheetah", "method=amf"),
+    # 4. Fig. 3b-d on delayed Walker2d: static fusions (K = 2) and K = 3 (K = 1 is `surprise`).
+    **{
+        f"walker2d_amf_{fusion}": (*PAPER, "env=walker2d", "method=amf", f"method.fusion={fusion}")
+        for fusion in ("min", "mean", "max")
+    },
+    "walker2d_amf_k3": (*PAPER, "env=walker2d", "method=amf", "method.num_models=3"),
+}
+
+
+def _device() -> str:
+    try:
+        out = subprocess.run(
+            ["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return out.stdout.strip().splitlines()[0]
+    except (OSError, subprocess.CalledProcessError, IndexError):
+        return "cpu"
+
+
+def _merge(overrides, extra) -> list[str]:
+    """`overrides` with each key that `extra` names replaced by extra's value."""
+    merged = {o.split("=", 1)[0]: o for o in overrides}
+    merged.update({o.split("=", 1)[0]: o for o in extra})
+    return list(merged.values())
+
+
+def _stop(proc: subprocess.Popen, grace: float) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def run(names, out: Path, parallel: int, deadline: float, extra: list[str], grace: float):
+    start = time.time()
+    device = _device()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if parallel > 1:
+        env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{0.9 / parallel:.3f}"
+    queue = list(names)
+    running: dict[str, tuple[subprocess.Popen, float, list[str], object]] = {}
+    while queue or running:
+        while queue and len(running) < parallel:
+            name = queue.pop(0)
+            run_dir = out / name
+            run_dir.mkdir(parents=True, exist_ok=True)
+            overrides = _merge(EXPERIMENTS[name], [f"run_dir={run_dir}", "progress=lines", *extra])
+            cmd = [sys.executable, "-m", "amf_jax.train", *overrides]
+            log = open(run_dir / "log.txt", "w")
+            print(f"[{time.time() - start:6.0f} s] start {name}: {shlex.join(cmd)}", flush=True)
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+            running[name] = (proc, time.time(), cmd, log)
+        time.sleep(1.0)
+        over = deadline and time.time() - start > deadline
+        for name, (proc, t0, cmd, log) in list(running.items()):
+            if over:
+                _stop(proc, grace)
+            if proc.poll() is None:
+                continue
+            t1 = time.time()
+            log.close()
+            record = {
+                "name": name,
+                "command": "python -m amf_jax.train " + shlex.join(cmd[3:]),
+                "device": device,
+                "returncode": proc.returncode,
+                "finished": proc.returncode == 0,
+                "wall_s": round(t1 - t0, 1),
+                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
+                "parallel": parallel,
+                "stopped_at_deadline": bool(over),
+            }
+            (out / name / "wall.json").write_text(json.dumps(record, indent=2))
+            print(
+                f"[{t1 - start:6.0f} s] done  {name}: rc {proc.returncode}, {t1 - t0:.0f} s",
+                flush=True,
+            )
+            del running[name]
+        if over:
+            queue.clear()
+
+
+def pack(out: Path, tar_path: Path) -> None:
+    """The run directories under `out`, checkpoints left out, in one tar.gz."""
+
+    def keep(info: tarfile.TarInfo):
+        return None if "/checkpoints" in info.name or info.name.endswith("checkpoints") else info
+
+    with tarfile.open(tar_path, "w:gz") as tar:
+        tar.add(out, arcname=out.name, filter=keep)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", help="experiments to run (see --list)")
+    parser.add_argument("--list", action="store_true", help="print each experiment's overrides")
+    parser.add_argument("--out", default="runs/report", help="parent of the run directories")
+    parser.add_argument("--parallel", type=int, default=1, help="runs at once on the device")
+    parser.add_argument("--deadline", type=float, default=0, help="seconds; 0: none")
+    parser.add_argument(
+        "--deadline-at",
+        type=float,
+        default=0,
+        help="unix time; stop runs then (with --deadline: the earlier)",
+    )
+    parser.add_argument("--grace", type=float, default=20, help="seconds after SIGTERM")
+    parser.add_argument(
+        "--override", nargs="*", default=[], help="overrides for every run (replace the same keys)"
+    )
+    parser.add_argument("--tar", default="", help="pack the run directories into this file")
+    args = parser.parse_args(argv)
+    if args.list:
+        for name, overrides in EXPERIMENTS.items():
+            print(f"{name:24s} {' '.join(overrides)}")
+        return 0
+    unknown = [n for n in args.names if n not in EXPERIMENTS]
+    if unknown:
+        print(f"experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    deadline = args.deadline
+    if args.deadline_at:
+        left = max(1.0, args.deadline_at - time.time())
+        deadline = min(deadline, left) if deadline else left
+    run(args.names, out, max(1, args.parallel), deadline, args.override, args.grace)
+    if args.tar:
+        pack(out, Path(args.tar))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
