@@ -1,0 +1,134 @@
+"""Regenerate the plots and tables of benchmarks/results/REPORT.md from the committed runs.
+
+    python benchmarks/report.py            # plots under benchmarks/results/report/, tables in place
+
+The runs are `benchmarks/results/runs/<experiment>/` (config.yaml, metrics.jsonl, wall.json),
+brought back from the device by `benchmarks/experiments.py`. For each section below, the plots
+are drawn by `amf_jax.plot` from the section's runs, and the table between the markers
+`<!-- table:SECTION -->` and `<!-- /table -->` of REPORT.md is rewritten: per group of runs
+(method and differing keys, as the plot labels them), the seeds, the final return (each seed's
+last logged mean of its last 100 episodes) as mean ± σ over seeds, Welch's t-test p-value
+against the section's AMF reference, the env steps reached, and each run's wall time and device.
+Text outside the markers is left alone.
+"""
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from amf_jax import plot as plot_lib
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+# section -> (experiments, the reference group's experiment for the t-tests)
+SECTIONS = {
+    "ppo_core": (["hopper_nodelay_ppo"], None),
+    "fig2_hopper": (
+        [f"hopper_{m}" for m in ("amf", "ppo", "surprise", "curiosity", "hashing", "disagreement")],
+        "hopper_amf",
+    ),
+    "fig2_walker2d": (
+        [
+            f"walker2d_{m}"
+            for m in ("amf", "ppo", "surprise", "curiosity", "hashing", "disagreement")
+        ],
+        "walker2d_amf",
+    ),
+    "fig3a_halfcheetah": (["halfcheetah_amf"], None),
+    "fig3bd_walker2d": (
+        [
+            "walker2d_amf",
+            "walker2d_amf_min",
+            "walker2d_amf_mean",
+            "walker2d_amf_max",
+            "walker2d_surprise",
+            "walker2d_amf_k3",
+            "walker2d_ppo",
+        ],
+        "walker2d_amf",
+    ),
+}
+
+
+def final_returns(rows_by_seed: dict) -> tuple[np.ndarray, int]:
+    """Each seed's last logged `episode_return` (the mean of its last 100 episodes), and the
+    env steps every seed reached."""
+    finals, steps = [], []
+    for rows in rows_by_seed.values():
+        logged = [r for r in rows if r.get("episode_return") is not None]
+        finals.append(logged[-1]["episode_return"] if logged else np.nan)
+        steps.append(rows[-1]["env_steps"] if rows else 0)
+    return np.asarray(finals, dtype=float), int(min(steps)) if steps else 0
+
+
+def _wall(run_dir: Path) -> dict:
+    path = run_dir / "wall.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def section_table(names: list[str], reference: str | None, runs: Path) -> str:
+    present = [runs / n for n in names if (runs / n / "metrics.jsonl").exists()]
+    missing = [n for n in names if not (runs / n / "metrics.jsonl").exists()]
+    lines = [
+        "| run | method | seeds | final return (mean ± σ) | p vs AMF (Welch) | env steps "
+        "| wall | device (runs sharing it) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    ref = None
+    if reference and (runs / reference / "metrics.jsonl").exists():
+        ref, _ = final_returns(plot_lib.load_run(runs / reference)[1])
+    if present:
+        labels = {
+            str(g_dir): g["label"] for g in plot_lib.group_runs(present) for g_dir, _ in g["seeds"]
+        }
+    for run_dir in present:
+        finals, steps = final_returns(plot_lib.load_run(run_dir)[1])
+        p = ""
+        if ref is not None and run_dir.name != reference:
+            p = f"{stats.ttest_ind(ref, finals, equal_var=False, nan_policy='omit').pvalue:.2g}"
+        wall = _wall(run_dir)
+        when = f"{wall['wall_s']:.0f} s" if "wall_s" in wall else "?"
+        if wall and not wall.get("finished", True):
+            when += " (stopped)"
+        dev = f"{wall.get('device', '?')} ({wall.get('parallel', 1)})"
+        lines.append(
+            f"| `{run_dir.name}` | {labels.get(str(run_dir), '?')} | {np.isfinite(finals).sum()} "
+            f"| {np.nanmean(finals):.0f} ± {np.nanstd(finals):.0f} | {p} | {steps:,} | {when} "
+            f"| {dev} |"
+        )
+    if missing:
+        lines.append("")
+        lines.append("Not run yet: " + ", ".join(f"`{n}`" for n in missing) + ".")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--results", default=str(RESULTS))
+    args = parser.parse_args(argv)
+    results = Path(args.results)
+    runs = results / "runs"
+    report = results / "REPORT.md"
+    text = report.read_text()
+    for section, (names, reference) in SECTIONS.items():
+        present = [runs / n for n in names if (runs / n / "metrics.jsonl").exists()]
+        if present:
+            for path in plot_lib.plot(present, results / "report" / section):
+                print(path.relative_to(results))
+        table = section_table(names, reference, runs)
+        pattern = re.compile(rf"(<!-- table:{section} -->\n).*?(<!-- /table -->)", flags=re.DOTALL)
+        if not pattern.search(text):
+            print(f"report: REPORT.md has no marker for {section}", file=sys.stderr)
+            continue
+        text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
+    report.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
