@@ -14,8 +14,8 @@ Writes PNGs (matplotlib, Agg):
 Runs are grouped by their `config.yaml` with the keys that don't change the experiment left
 out (`IGNORED`: seed, run_dir, host-loop keys), never by folder names; a run with
 `num_seeds > 1` brings all its seeds (the `seed` field of its rows). A group's label is its
-method and the keys whose values differ between the groups shown. Seeds of a group are
-compared at the env steps all of them reached.
+method and the keys whose values differ between the groups of that method shown. Seeds of a
+group are compared at the env steps all of them reached.
 """
 
 import argparse
@@ -75,15 +75,19 @@ def group_runs(run_dirs) -> list[dict]:
         for seed, rows in seeds.items():
             group["seeds"][(str(run_dir), seed)] = rows
     out = list(groups.values())
-    keys = sorted({k for g in out for k in g["config"] if k not in IGNORED})
-    varying = [
-        k
-        for k in keys
-        if k not in ("method.name", "env.name") and len({repr(g["config"].get(k)) for g in out}) > 1
-    ]
-    for g in out:
+    for g in out:  # the keys that tell apart the groups of one method (a ppo run's unused
+        # method.fusion, or a baseline's own beta, would only clutter the legend)
+        method = g["config"].get("method.name", "?")
+        peers = [h for h in out if h["config"].get("method.name", "?") == method]
+        keys = sorted({k for h in peers for k in h["config"] if k not in IGNORED})
+        varying = [
+            k
+            for k in keys
+            if k not in ("method.name", "env.name")
+            and len({repr(h["config"].get(k)) for h in peers}) > 1
+        ]
         extra = ", ".join(f"{k}={_short(g['config'].get(k))}" for k in varying)
-        g["label"] = g["config"].get("method.name", "?") + (f" ({extra})" if extra else "")
+        g["label"] = method + (f" ({extra})" if extra else "")
     return out
 
 

@@ -292,6 +292,13 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
     _write_run_info(run_dir, resume_step)
     total = trainer.total_iterations
     chunk = _chunk_length(total, cfg.log_every)
+    if chunk < cfg.log_every and 2 * chunk <= min(cfg.log_every, total):
+        print(
+            f"amf_jax.train: log_every={cfg.log_every} does not divide the {total} iterations "
+            f"(warm-up included); chunks of {chunk} instead, a host sync every {chunk}. A "
+            f"total_steps that makes the iterations a multiple of log_every avoids this.",
+            file=sys.stderr,
+        )
 
     def run_chunk(state):
         return jax.lax.scan(lambda s, _: trainer.iteration(s), state, None, length=chunk)

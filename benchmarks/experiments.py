@@ -27,10 +27,12 @@ import time
 from pathlib import Path
 
 SEEDS = "num_seeds=10"
-PAPER = ("preset=paper", SEEDS, "total_steps=1000000", "log_every=8", "checkpoint_every=1000")
+# 488 iterations of 2048 steps (1M env steps to 0.06 %); with the 40 warm-up batches that is
+# 528 = 66 chunks of 8 (1,000,000 steps would make 529 iterations, a prime square: chunks of 1).
+PAPER = ("preset=paper", SEEDS, "total_steps=999424", "log_every=8", "checkpoint_every=1000")
 
 # name -> overrides. Budget: 1M env steps for every method (issue 6 allows 1M where 3M does not
-# fit the device time), 488 iterations of 2048 steps; one checkpoint at the end only.
+# fit the device time); one checkpoint at the end only.
 EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # 1. The PPO core on undelayed Hopper.
     "hopper_nodelay_ppo": (*PAPER, "env=hopper", "env.delay=0", "method=ppo"),
@@ -140,6 +142,36 @@ def pack(out: Path, tar_path: Path) -> None:
         tar.add(out, arcname=out.name, filter=keep)
 
 
+def import_runs(tar_path: Path, dest: Path, every: int) -> list[Path]:
+    """Unpack a tar from `pack` into `dest`: config.yaml, wall.json, run_info.json, and
+    metrics.jsonl with each seed's rows thinned to every `every`-th iteration (its first and
+    last rows always kept); TensorBoard events and logs stay out of the repository."""
+    keep = ("config.yaml", "wall.json", "run_info.json", "metrics.jsonl")
+    done = []
+    with tarfile.open(tar_path) as tar:
+        for member in tar.getmembers():
+            parts = Path(member.name).parts
+            if len(parts) != 3 or parts[2] not in keep or not member.isfile():
+                continue
+            run_dir = dest / parts[1]
+            run_dir.mkdir(parents=True, exist_ok=True)
+            text = tar.extractfile(member).read().decode()
+            if parts[2] == "metrics.jsonl":
+                rows = [json.loads(line) for line in text.splitlines() if line.strip()]
+                last = {}
+                for i, row in enumerate(rows):
+                    last[row.get("seed", 0)] = i
+                first = {}
+                for i, row in enumerate(rows):
+                    first.setdefault(row.get("seed", 0), i)
+                ends = set(last.values()) | set(first.values())
+                rows = [r for i, r in enumerate(rows) if i in ends or r["iteration"] % every == 0]
+                text = "".join(json.dumps(r) + "\n" for r in rows)
+                done.append(run_dir)
+            (run_dir / parts[2]).write_text(text)
+    return done
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", help="experiments to run (see --list)")
@@ -158,7 +190,13 @@ def main(argv=None) -> int:
         "--override", nargs="*", default=[], help="overrides for every run (replace the same keys)"
     )
     parser.add_argument("--tar", default="", help="pack the run directories into this file")
+    parser.add_argument("--import-tar", default="", help="unpack a --tar file into --out, thinned")
+    parser.add_argument("--thin", type=int, default=8, help="--import-tar: keep every N-th row")
     args = parser.parse_args(argv)
+    if args.import_tar:
+        for run_dir in import_runs(Path(args.import_tar), Path(args.out), args.thin):
+            print(run_dir)
+        return 0
     if args.list:
         for name, overrides in EXPERIMENTS.items():
             print(f"{name:24s} {' '.join(overrides)}")

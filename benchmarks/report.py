@@ -6,9 +6,10 @@ The runs are `benchmarks/results/runs/<experiment>/` (config.yaml, metrics.jsonl
 brought back from the device by `benchmarks/experiments.py`. For each section below, the plots
 are drawn by `amf_jax.plot` from the section's runs, and the table between the markers
 `<!-- table:SECTION -->` and `<!-- /table -->` of REPORT.md is rewritten: per group of runs
-(method and differing keys, as the plot labels them), the seeds, the final return (each seed's
+(its method, and an AMF variant's fusion and K), the seeds, the final return (each seed's
 last logged mean of its last 100 episodes) as mean ± σ over seeds, Welch's t-test p-value
-against the section's AMF reference, the env steps reached, and each run's wall time and device.
+against the section's AMF reference, the episode length and undelayed extrinsic reward per env
+step at the end (mean over seeds), the env steps reached, and each run's wall time and device.
 Text outside the markers is left alone.
 """
 
@@ -66,6 +67,25 @@ def final_returns(rows_by_seed: dict) -> tuple[np.ndarray, int]:
     return np.asarray(finals, dtype=float), int(min(steps)) if steps else 0
 
 
+def _method(config: dict) -> str:
+    """The method, with the fusion and K where an amf variant differs from fusion=alpha, K=2."""
+    name = config.get("method.name", "?")
+    if name != "amf":
+        return name
+    extra = [f"fusion={config['method.fusion']}"] if config["method.fusion"] != "alpha" else []
+    extra += [f"K={config['method.num_models']}"] if config["method.num_models"] != 2 else []
+    return f"amf ({', '.join(extra)})" if extra else "amf"
+
+
+def _last_mean(rows_by_seed: dict, key: str) -> float:
+    """Mean over seeds of each seed's last logged value of `key`."""
+    last = [
+        next((r[key] for r in reversed(rows) if r.get(key) is not None), np.nan)
+        for rows in rows_by_seed.values()
+    ]
+    return float(np.nanmean(last)) if last else float("nan")
+
+
 def _wall(run_dir: Path) -> dict:
     path = run_dir / "wall.json"
     return json.loads(path.read_text()) if path.exists() else {}
@@ -75,19 +95,18 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
     present = [runs / n for n in names if (runs / n / "metrics.jsonl").exists()]
     missing = [n for n in names if not (runs / n / "metrics.jsonl").exists()]
     lines = [
-        "| run | method | seeds | final return (mean ± σ) | p vs AMF (Welch) | env steps "
-        "| wall | device (runs sharing it) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| run | method | seeds | final return (mean ± σ) | p vs AMF (Welch) | episode length "
+        "| extrinsic reward / step | env steps | wall | device (runs sharing it) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     ref = None
     if reference and (runs / reference / "metrics.jsonl").exists():
         ref, _ = final_returns(plot_lib.load_run(runs / reference)[1])
-    if present:
-        labels = {
-            str(g_dir): g["label"] for g in plot_lib.group_runs(present) for g_dir, _ in g["seeds"]
-        }
     for run_dir in present:
-        finals, steps = final_returns(plot_lib.load_run(run_dir)[1])
+        config, rows_by_seed = plot_lib.load_run(run_dir)
+        finals, steps = final_returns(rows_by_seed)
+        length = _last_mean(rows_by_seed, "episode_length")
+        per_step = _last_mean(rows_by_seed, "rollout/extrinsic_mean")
         p = ""
         if ref is not None and run_dir.name != reference:
             p = f"{stats.ttest_ind(ref, finals, equal_var=False, nan_policy='omit').pvalue:.2g}"
@@ -97,8 +116,9 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
             when += " (stopped)"
         dev = f"{wall.get('device', '?')} ({wall.get('parallel', 1)})"
         lines.append(
-            f"| `{run_dir.name}` | {labels.get(str(run_dir), '?')} | {np.isfinite(finals).sum()} "
-            f"| {np.nanmean(finals):.0f} ± {np.nanstd(finals):.0f} | {p} | {steps:,} | {when} "
+            f"| `{run_dir.name}` | {_method(config)} | {np.isfinite(finals).sum()} "
+            f"| {np.nanmean(finals):.0f} ± {np.nanstd(finals):.0f} | {p} | {length:.0f} "
+            f"| {per_step:.2f} | {steps:,} | {when} "
             f"| {dev} |"
         )
     if missing:

@@ -54,7 +54,7 @@ def test_groups_come_from_configs_not_folder_names(runs):
     assert [g["label"] for g in groups] == [
         "amf (method.num_models=2)",
         "amf (method.num_models=3)",
-        "ppo (method.num_models=2)",
+        "ppo",  # the only ppo group: nothing to tell apart
     ]
     assert [len(g["seeds"]) for g in groups] == [3, 2, 2]
 
