@@ -6,10 +6,12 @@ The runs are `benchmarks/results/runs/<experiment>/` (config.yaml, metrics.jsonl
 brought back from the device by `benchmarks/experiments.py`. For each section below, the plots
 are drawn by `amf_jax.plot` from the section's runs, and the table between the markers
 `<!-- table:SECTION -->` and `<!-- /table -->` of REPORT.md is rewritten: per group of runs
-(its method, and an AMF variant's fusion and K), the seeds, the final return (each seed's
-last logged mean of its last 100 episodes) as mean ± σ over seeds, Welch's t-test p-value
-against the section's AMF reference, the episode length and undelayed extrinsic reward per env
-step at the end (mean over seeds), the env steps reached, and each run's wall time and device.
+(its method, and an AMF variant's fusion and K): the seeds, the env steps reached, the final
+return (each seed's last logged mean of its last 100 episodes) as mean ± σ over seeds, the same
+at the env steps every run of the section reached, with Welch's t-test p-value there against
+the section's AMF run; at the end, the episode length, the undelayed extrinsic reward per env
+step, the normalised intrinsic reward (means over seeds) and the learned α (mean ± σ); and the
+run's wall time and device.
 Text outside the markers is left alone.
 """
 
@@ -56,15 +58,23 @@ SECTIONS = {
 }
 
 
-def final_returns(rows_by_seed: dict) -> tuple[np.ndarray, int]:
-    """Each seed's last logged `episode_return` (the mean of its last 100 episodes), and the
-    env steps every seed reached."""
-    finals, steps = [], []
+def returns_at(rows_by_seed: dict, steps: int | None = None) -> np.ndarray:
+    """Each seed's last logged `episode_return` (the mean of its last 100 episodes) at or
+    before `steps` env steps (None: its last row). -> [seeds]"""
+    out = []
     for rows in rows_by_seed.values():
-        logged = [r for r in rows if r.get("episode_return") is not None]
-        finals.append(logged[-1]["episode_return"] if logged else np.nan)
-        steps.append(rows[-1]["env_steps"] if rows else 0)
-    return np.asarray(finals, dtype=float), int(min(steps)) if steps else 0
+        logged = [
+            r
+            for r in rows
+            if r.get("episode_return") is not None and (steps is None or r["env_steps"] <= steps)
+        ]
+        out.append(logged[-1]["episode_return"] if logged else np.nan)
+    return np.asarray(out, dtype=float)
+
+
+def reached(rows_by_seed: dict) -> int:
+    """The env steps every seed of the run reached."""
+    return int(min(rows[-1]["env_steps"] for rows in rows_by_seed.values()))
 
 
 def _method(config: dict) -> str:
@@ -77,13 +87,15 @@ def _method(config: dict) -> str:
     return f"amf ({', '.join(extra)})" if extra else "amf"
 
 
-def _last_mean(rows_by_seed: dict, key: str) -> float:
-    """Mean over seeds of each seed's last logged value of `key`."""
-    last = [
-        next((r[key] for r in reversed(rows) if r.get(key) is not None), np.nan)
-        for rows in rows_by_seed.values()
-    ]
-    return float(np.nanmean(last)) if last else float("nan")
+def _last(rows_by_seed: dict, key: str) -> np.ndarray:
+    """Each seed's last logged value of `key` (NaN where it has none). -> [seeds]"""
+    return np.asarray(
+        [
+            next((r[key] for r in reversed(rows) if r.get(key) is not None), np.nan)
+            for rows in rows_by_seed.values()
+        ],
+        dtype=float,
+    )
 
 
 def _wall(run_dir: Path) -> dict:
@@ -91,36 +103,53 @@ def _wall(run_dir: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
+def _mean_std(x: np.ndarray, fmt: str = ".0f") -> str:
+    return f"{np.nanmean(x):{fmt}} ± {np.nanstd(x):{fmt}}"
+
+
 def section_table(names: list[str], reference: str | None, runs: Path) -> str:
     present = [runs / n for n in names if (runs / n / "metrics.jsonl").exists()]
     missing = [n for n in names if not (runs / n / "metrics.jsonl").exists()]
+    loaded = {d.name: plot_lib.load_run(d) for d in present}
+    # Runs stopped at a deadline reach fewer steps: the test compares all at the steps all reached.
+    common = min((reached(rows) for _, rows in loaded.values()), default=0)
     lines = [
-        "| run | method | seeds | final return (mean ± σ) | p vs AMF (Welch) | episode length "
-        "| extrinsic reward / step | env steps | wall | device (runs sharing it) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"| run | method | seeds | env steps | final return | return at {common:,} steps "
+        "| p vs AMF there (Welch) | episode length | extrinsic reward / step "
+        "| r_int (normalised) | α | wall | device (runs sharing it) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     ref = None
-    if reference and (runs / reference / "metrics.jsonl").exists():
-        ref, _ = final_returns(plot_lib.load_run(runs / reference)[1])
-    for run_dir in present:
-        config, rows_by_seed = plot_lib.load_run(run_dir)
-        finals, steps = final_returns(rows_by_seed)
-        length = _last_mean(rows_by_seed, "episode_length")
-        per_step = _last_mean(rows_by_seed, "rollout/extrinsic_mean")
+    if reference in loaded:
+        ref = returns_at(loaded[reference][1], common)
+    for name, (config, rows_by_seed) in loaded.items():
+        finals, at_common = returns_at(rows_by_seed), returns_at(rows_by_seed, common)
         p = ""
-        if ref is not None and run_dir.name != reference:
-            p = f"{stats.ttest_ind(ref, finals, equal_var=False, nan_policy='omit').pvalue:.2g}"
-        wall = _wall(run_dir)
+        if ref is not None and name != reference:
+            p = f"{stats.ttest_ind(ref, at_common, equal_var=False, nan_policy='omit').pvalue:.2g}"
+        alpha = _last(rows_by_seed, "amf/alpha")
+        learns = config.get("method.name") == "amf" and config.get("method.fusion") == "alpha"
+        wall = _wall(runs / name)
         when = f"{wall['wall_s']:.0f} s" if "wall_s" in wall else "?"
         if wall and not wall.get("finished", True):
             when += " (stopped)"
         dev = f"{wall.get('device', '?')} ({wall.get('parallel', 1)})"
-        lines.append(
-            f"| `{run_dir.name}` | {_method(config)} | {np.isfinite(finals).sum()} "
-            f"| {np.nanmean(finals):.0f} ± {np.nanstd(finals):.0f} | {p} | {length:.0f} "
-            f"| {per_step:.2f} | {steps:,} | {when} "
-            f"| {dev} |"
-        )
+        cells = [
+            f"`{name}`",
+            _method(config),
+            str(np.isfinite(finals).sum()),
+            f"{reached(rows_by_seed):,}",
+            _mean_std(finals),
+            _mean_std(at_common),
+            p,
+            f"{np.nanmean(_last(rows_by_seed, 'episode_length')):.0f}",
+            f"{np.nanmean(_last(rows_by_seed, 'rollout/extrinsic_mean')):.2f}",
+            f"{np.nanmean(_last(rows_by_seed, 'intrinsic/reward_mean')):.3f}",
+            _mean_std(alpha, ".1f") if learns else "",
+            when,
+            dev,
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
     if missing:
         lines.append("")
         lines.append("Not run yet: " + ", ".join(f"`{n}`" for n in missing) + ".")
