@@ -1,0 +1,96 @@
+"""benchmarks/report.py and benchmarks/experiments.py: the report's numbers and the run import."""
+
+import io
+import json
+import sys
+import tarfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import experiments  # noqa: E402
+import report  # noqa: E402
+
+
+def _run(path: Path, method: str, finals: list[float], steps: int, fusion="alpha"):
+    """A run dir whose seed i logs returns 0, ..., and ends at finals[i] after `steps`."""
+    path.mkdir(parents=True)
+    config = {"env": {"name": "hopper"}, "method": {"name": method, "fusion": fusion}}
+    config["method"]["num_models"] = 2
+    (path / "config.yaml").write_text(yaml.safe_dump(config))
+    rows = []
+    for seed, final in enumerate(finals):
+        for it, env_steps in enumerate(range(1000, steps + 1, 1000), start=1):
+            ret = final if env_steps == steps else float(env_steps) / 1000 + seed
+            rows.append({"seed": seed, "iteration": it, "env_steps": env_steps})
+            rows[-1].update({"episode_return": ret, "episode_length": 10.0 * (seed + 1)})
+    (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return path
+
+
+def test_returns_at_takes_each_seeds_last_row_at_or_before_the_steps(tmp_path):
+    _, rows = report.plot_lib.load_run(_run(tmp_path / "a", "amf", [50.0, 70.0], 4000))
+    np.testing.assert_array_equal(report.returns_at(rows), [50.0, 70.0])
+    np.testing.assert_array_equal(report.returns_at(rows, 2500), [2.0, 3.0])  # 2000 steps
+    assert report.reached(rows) == 4000
+
+
+def test_table_compares_at_common_steps_with_welchs_test(tmp_path):
+    runs = tmp_path / "runs"
+    _run(runs / "h_amf", "amf", [10.0, 12.0, 15.0], 3000)
+    _run(runs / "h_ppo", "ppo", [1.0, 2.0, 9.0, 4.0], 5000)  # ran further: compared at 3000
+    table = report.section_table(["h_amf", "h_ppo", "h_none"], "h_amf", runs)
+    lines = table.splitlines()
+    assert "return at 3,000 steps" in lines[0]
+    ppo = lines[3].split(" | ")
+    assert ppo[3] == "5,000" and ppo[4] == "4 ± 3"  # final: mean 4, std 2.92
+    # At 3000 steps ppo's seeds log 3 + seed; Welch's t-test by hand against amf's finals.
+    a, b = np.array([10.0, 12.0, 15.0]), 3.0 + np.arange(4)
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    t = (a.mean() - b.mean()) / np.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    assert ppo[6] == f"{2 * stats.t.sf(abs(t), df):.2g}"
+    assert ppo[7] == "25"  # episode length: mean over seeds of 10 (seed + 1)
+    assert "Not run yet: `h_none`." in table
+
+
+def test_import_thins_rows_but_keeps_each_seeds_first_and_last(tmp_path):
+    rows = [
+        {"seed": s, "iteration": it, "env_steps": it * 10} for it in range(41, 62) for s in (0, 1)
+    ]
+    buf = tmp_path / "c.tar.gz"
+    with tarfile.open(buf, "w:gz") as tar:
+        for name, text in [
+            ("c/r/metrics.jsonl", "".join(json.dumps(r) + "\n" for r in rows)),
+            ("c/r/config.yaml", "seed: 0\n"),
+            ("c/r/log.txt", "noise\n"),
+            ("c/r/tb/events", "x"),
+        ]:
+            data = text.encode()
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            tar.addfile(info, io.BytesIO(data))
+    (run_dir,) = experiments.import_runs(buf, tmp_path / "out", every=8)
+    kept = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert sorted({r["iteration"] for r in kept}) == [41, 48, 56, 61]
+    assert len(kept) == 8
+    assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml", "metrics.jsonl"]
+
+
+def test_experiment_overrides_replace_keys_of_the_same_name():
+    assert experiments._merge(["a=1", "b=2"], ["b=3", "c=4"]) == ["a=1", "b=3", "c=4"]
+
+
+@pytest.mark.parametrize("name", sorted(experiments.EXPERIMENTS))
+def test_every_experiment_is_a_valid_config(name):
+    from amf_jax import train
+
+    overrides = experiments._merge(experiments.EXPERIMENTS[name], ["run_dir=/tmp/x"])
+    cfg = train.load_config(overrides)
+    assert cfg.num_seeds == 10 and cfg.batch_size == 2048 and cfg.env.delay in (0, 40)
+    # Whole chunks of log_every iterations (warm-up included), so the host syncs every 8.
+    assert (cfg.warmup_batches + cfg.num_iterations) % cfg.log_every == 0
