@@ -23,6 +23,7 @@ import types
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import yaml
 
@@ -308,7 +309,16 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
         init, chunk_fn = trainer.init, run_chunk
         keys = jax.random.PRNGKey(cfg.seed)
     else:  # seeds side by side in one program; seed i is the run of seed cfg.seed + i
-        init, chunk_fn = jax.vmap(trainer.init), jax.vmap(run_chunk)
+        init = jax.vmap(trainer.init)
+
+        def chunk_fn(state):
+            def body(s, _):  # the seeds share the iteration count: one unbatched warm-up test
+                warm = s.iteration[0] < cfg.warmup_batches
+                return jax.vmap(lambda x: trainer.iteration(x, warm))(s)
+
+            state, metrics = jax.lax.scan(body, state, None, length=chunk)  # [chunk, seeds]
+            return state, jax.tree.map(lambda m: jnp.swapaxes(m, 0, 1), metrics)
+
         keys = jax.vmap(jax.random.PRNGKey)(seeds)
     mngr = checkpoint.manager(run_dir, cfg.keep_checkpoints)
     t0 = time.perf_counter()

@@ -8,8 +8,9 @@ meta-step in the same minibatch loop, and the extrinsic critic V_ζ.
 The replay warm-up (`warmup_batches` rollouts of the initial policy, App. D's B = 40) runs as the
 first iterations of the same program, with the model and learning phases switched off by
 `lax.cond`, so the physics is compiled once; those steps don't count in `env_steps`. Under
-`jax.vmap` over seeds the cond becomes a select, so warm-up iterations then cost a full
-iteration each (≈ 40 / (40 + num_iterations) of the run).
+`jax.vmap` over seeds a batched predicate turns the cond into a select of both branches, so
+`train`'s warm-up iterations then cost full iterations; `iteration(state, warm)` takes the
+predicate from outside the vmap instead, as the CLI's `num_seeds` loop does.
 """
 
 import dataclasses
@@ -385,10 +386,14 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
         )
         return state, metrics
 
-    def iteration(state: TrainState) -> tuple[TrainState, dict]:
+    def iteration(state: TrainState, warm: jax.Array | None = None) -> tuple[TrainState, dict]:
+        """One iteration. `warm` (default: `state.iteration < warmup_batches`) may be given
+        from outside a `vmap` over seeds, which share the iteration count: an unbatched
+        predicate keeps both `lax.cond`s real branches instead of a select of both."""
         key_model, key_roll, key_ppo, key = jax.random.split(state.key, 4)
         state = state._replace(key=key)
-        warm = state.iteration < cfg.warmup_batches
+        if warm is None:
+            warm = state.iteration < cfg.warmup_batches
 
         def skip_model(s, k):
             shapes = jax.eval_shape(model_phase, s, k)[1]

@@ -22,6 +22,13 @@ from amf_jax import trainer as trainer_lib
 
 ARGS = ["env=hopper", "method=amf", "preset=smoke", "total_steps=5120"]
 TOTAL = 42  # iterations, warm-up included
+# (rtol, atol) of seed 0 of a num_seeds=2 run against the one-seed run (alpha crosses zero).
+CLOSE = {
+    "episode_return": (1e-3, 0),
+    "amf/alpha": (0, 5e-4),
+    "ppo/value_loss": (1e-2, 0),
+    "model/nll": (1e-3, 0),
+}
 WALL_CLOCK = ("sps", "compile_s")  # differ between any two runs; every other field must not
 
 
@@ -97,6 +104,27 @@ def test_reference_run_writes_rows_checkpoints_and_run_info(reference):
     info = json.loads((reference / "run_info.json").read_text())["starts"]
     assert len(info) == 1 and info[0]["amf_jax"] and info[0]["resumed_at_iteration"] is None
     assert (reference / "tb" / "seed_0").is_dir()
+
+
+@pytest.mark.slow
+def test_num_seeds_trains_each_seed_as_its_own_run(reference, tmp_path):
+    run_dir = tmp_path / "seeds"
+    proc = _cli(*ARGS, "num_seeds=2", f"run_dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = _rows(run_dir)
+    seed0, seed1 = ([r for r in rows if r["seed"] == s] for s in (0, 1))
+    assert [r["iteration"] for r in seed0] == [r["iteration"] for r in seed1]
+    assert [r["iteration"] for r in seed0] == list(range(3, TOTAL + 1))
+    assert seed0[-1]["env_steps"] == seed1[-1]["env_steps"] == 5120
+    # Seed 0 of the pair is the one-seed run of seed 0 (the reference), up to the float
+    # rounding of batched kernels; seed 1 is another run.
+    want = _rows(reference)
+    for key in ("episode_return", "amf/alpha", "ppo/value_loss", "model/nll"):
+        got = np.array([r[key] for r in seed0], dtype=float)
+        ref = np.array([r[key] for r in want], dtype=float)
+        rtol, atol = CLOSE[key]
+        np.testing.assert_allclose(got, ref, rtol=rtol, atol=atol, err_msg=key)
+        assert not np.allclose([r[key] for r in seed1], ref, rtol=rtol, atol=atol), key
 
 
 @pytest.mark.slow
