@@ -48,11 +48,13 @@ def _fmt(value: Any, spec: str) -> str:
 
 
 def headline(row: dict, total_iterations: int, stream: IO[str] = sys.stdout) -> None:
-    """One line with the headline numbers of the last row of a chunk."""
+    """One line with the headline numbers of the last row of a chunk (with `seeds`, a row of
+    means over that many seeds: `train.seed_mean`)."""
     parts = [
         f"it {row['iteration']}/{total_iterations}",
         f"steps {row['env_steps']}",
-        f"return {_fmt(row.get('episode_return'), '.1f')}",
+        f"return {_fmt(row.get('episode_return'), '.1f')}"
+        + (f" (mean of {row['seeds']} seeds)" if row.get("seeds", 1) > 1 else ""),
         f"alpha {_fmt(row.get('amf/alpha'), '.4f')}",
     ]
     if "amf/q" in row:

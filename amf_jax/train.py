@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 import types
+import warnings
 from pathlib import Path
 
 import jax
@@ -82,6 +83,31 @@ def load_config(overrides: list[str] | None = None) -> config_lib.TrainConfig:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise config_lib.ConfigError("overrides", first) from None
     return config_lib.from_dict(values)
+
+
+def seed_mean(rows: list[dict]) -> dict:
+    """The chunk's last iteration as one row for the progress line: with several seeds, the
+    mean over seeds of each number (element-wise for lists, non-finite values left out) and
+    `seeds`, the count; with one, that row itself."""
+    last = [r for r in rows if r["iteration"] == rows[-1]["iteration"]]
+    if len(last) == 1:
+        return last[0]
+    out = dict(last[-1], seeds=len(last))
+    for key, value in last[-1].items():
+        if key in ("seed", "iteration", "env_steps"):
+            continue
+        values = [r.get(key) for r in last]
+        if (
+            isinstance(value, list)
+            or isinstance(value, int | float)
+            and not isinstance(value, bool)
+        ):
+            arr = np.array([np.nan if v is None else v for v in values], dtype=float)
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(arr, axis=0)
+            out[key] = mean.tolist() if isinstance(value, list) else float(mean)
+    return out
 
 
 def _chunk_length(total: int, requested: int) -> int:
@@ -385,7 +411,7 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
                     where = f"iteration {saved} in {run_dir}" if saved else "none"
                     raise NonFiniteError(f"non-finite {bad}; last good checkpoint: {where}")
                 last = rows[-1] if rows else last
-                show.update(rows[-1] if rows else None, done)
+                show.update(seed_mean(rows) if rows else None, done)
                 if done == poison:
                     state = _poison(state)
             if signals.received is not None and done < total:

@@ -50,6 +50,9 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
         for fusion in ("min", "mean", "max")
     },
     "walker2d_amf_k3": (*PAPER, "env=walker2d", "method=amf", "method.num_models=3"),
+    # Diagnostics: does Table 1's beta make the intrinsic reward too large against the scaled
+    # delayed reward? The same AMF run with beta / 10.
+    "hopper_amf_beta0.002": (*PAPER, "env=hopper", "method=amf", "env.beta=0.002"),
 }
 
 

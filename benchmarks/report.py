@@ -9,10 +9,9 @@ are drawn by `amf_jax.plot` from the section's runs, and the table between the m
 (its method, and an AMF variant's fusion and K): the seeds, the env steps reached, the final
 return (each seed's last logged mean of its last 100 episodes) as mean ± σ over seeds, the same
 at the env steps every run of the section reached, with Welch's t-test p-value there against
-the section's AMF run; at the end, the episode length, the undelayed extrinsic reward per env
-step, the normalised intrinsic reward (means over seeds) and the learned α (mean ± σ); and the
-run's wall time and device.
-Text outside the markers is left alone.
+the section's reference run (its AMF run, but for the diagnostics); at the end, the episode
+length, the undelayed extrinsic reward per env step, the normalised intrinsic reward (means
+over seeds) and the learned α (mean ± σ); and the run's wall time and device.
 """
 
 import argparse
@@ -41,6 +40,10 @@ SECTIONS = {
             for m in ("amf", "ppo", "surprise", "curiosity", "hashing", "disagreement")
         ],
         "walker2d_amf",
+    ),
+    "diag_hopper_beta": (
+        ["hopper_amf_beta0.002", "hopper_amf", "hopper_ppo"],
+        "hopper_amf_beta0.002",
     ),
     "fig3a_halfcheetah": (["halfcheetah_amf"], None),
     "fig3bd_walker2d": (
@@ -115,7 +118,7 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
     common = min((reached(rows) for _, rows in loaded.values()), default=0)
     lines = [
         f"| run | method | seeds | env steps | final return | return at {common:,} steps "
-        "| p vs AMF there (Welch) | episode length | extrinsic reward / step "
+        f"| p vs `{reference}` there (Welch) | episode length | extrinsic reward / step "
         "| r_int (normalised) | α | wall | device (runs sharing it) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]

@@ -4,6 +4,7 @@ All runs share one smoke config (so one XLA compile, then the persistent cache i
 subprocess): 2 warm-up + 40 training iterations of 128 env steps, chunks of 2 iterations.
 """
 
+import io
 import json
 import os
 import signal
@@ -248,3 +249,23 @@ def test_tensorboard_writes_every_scalar_per_seed(tmp_path):
             (256, "amf/q/0", 0.5),
             (256, "amf/q/1", 0.5),
         ]
+
+
+def test_progress_line_shows_the_mean_over_seeds():
+    rows = [
+        {"seed": s, "iteration": it, "env_steps": 64 * it, "episode_return": ret, "amf/q": q}
+        for it, s, ret, q in [
+            (4, 0, 1.0, [1.0, 0.0]),
+            (5, 0, 10.0, [1.0, 0.0]),
+            (5, 1, None, [0.5, 0.5]),
+            (5, 2, 40.0, [0.0, 1.0]),
+        ]
+    ]
+    row = train_mod.seed_mean(rows)  # iteration 5 only; seed 1's missing return left out
+    assert row["seeds"] == 3 and row["iteration"] == 5 and row["env_steps"] == 320
+    assert row["episode_return"] == 25.0
+    np.testing.assert_allclose(row["amf/q"], [0.5, 0.5])
+    assert train_mod.seed_mean(rows[:2]) == rows[1]
+    buf = io.StringIO()
+    log_lib.headline(row, 10, buf)
+    assert "return 25.0 (mean of 3 seeds)" in buf.getvalue()
