@@ -103,7 +103,7 @@ def seed_mean(rows: list[dict]) -> dict:
             and not isinstance(value, bool)
         ):
             arr = np.array([np.nan if v is None else v for v in values], dtype=float)
-            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            with warnings.catch_warnings():  # all-None (e.g. no finished episode): NaN
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean = np.nanmean(arr, axis=0)
             out[key] = mean.tolist() if isinstance(value, list) else float(mean)
@@ -319,7 +319,7 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
     _write_run_info(run_dir, resume_step)
     total = trainer.total_iterations
     chunk = _chunk_length(total, cfg.log_every)
-    if chunk < cfg.log_every and 2 * chunk <= min(cfg.log_every, total):
+    if 2 * chunk <= min(cfg.log_every, total):  # the largest divisor is under half the ask
         print(
             f"amf_jax.train: log_every={cfg.log_every} does not divide the {total} iterations "
             f"(warm-up included); chunks of {chunk} instead, a host sync every {chunk}. A "

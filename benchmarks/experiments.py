@@ -161,13 +161,11 @@ def import_runs(tar_path: Path, dest: Path, every: int) -> list[Path]:
             text = tar.extractfile(member).read().decode()
             if parts[2] == "metrics.jsonl":
                 rows = [json.loads(line) for line in text.splitlines() if line.strip()]
-                last = {}
-                for i, row in enumerate(rows):
-                    last[row.get("seed", 0)] = i
-                first = {}
+                first, last = {}, {}
                 for i, row in enumerate(rows):
                     first.setdefault(row.get("seed", 0), i)
-                ends = set(last.values()) | set(first.values())
+                    last[row.get("seed", 0)] = i
+                ends = {*first.values(), *last.values()}
                 rows = [r for i, r in enumerate(rows) if i in ends or r["iteration"] % every == 0]
                 text = "".join(json.dumps(r) + "\n" for r in rows)
                 done.append(run_dir)
