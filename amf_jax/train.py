@@ -85,6 +85,10 @@ def load_config(overrides: list[str] | None = None) -> config_lib.TrainConfig:
     return config_lib.from_dict(values)
 
 
+def _is_number(value) -> bool:
+    return isinstance(value, list) or isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def seed_mean(rows: list[dict]) -> dict:
     """The chunk's last iteration as one row for the progress line: with several seeds, the
     mean over seeds of each number (element-wise for lists, non-finite values left out) and
@@ -93,20 +97,18 @@ def seed_mean(rows: list[dict]) -> dict:
     if len(last) == 1:
         return last[0]
     out = dict(last[-1], seeds=len(last))
-    for key, value in last[-1].items():
+    for key in last[-1]:
         if key in ("seed", "iteration", "env_steps"):
             continue
         values = [r.get(key) for r in last]
-        if (
-            isinstance(value, list)
-            or isinstance(value, int | float)
-            and not isinstance(value, bool)
-        ):
-            arr = np.array([np.nan if v is None else v for v in values], dtype=float)
-            with warnings.catch_warnings():  # all-None (e.g. no finished episode): NaN
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(arr, axis=0)
-            out[key] = mean.tolist() if isinstance(value, list) else float(mean)
+        present = [v for v in values if v is not None]  # a seed without an episode: None
+        if not present or not all(_is_number(v) for v in present):
+            continue
+        arr = np.array([np.nan if v is None else v for v in values], dtype=float)
+        with warnings.catch_warnings():  # all-NaN (e.g. no finished episode): NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(arr, axis=0)
+        out[key] = mean.tolist() if isinstance(present[0], list) else float(mean)
     return out
 
 

@@ -257,11 +257,11 @@ def test_progress_line_shows_the_mean_over_seeds():
         for it, s, ret, q in [
             (4, 0, 1.0, [1.0, 0.0]),
             (5, 0, 10.0, [1.0, 0.0]),
-            (5, 1, None, [0.5, 0.5]),
-            (5, 2, 40.0, [0.0, 1.0]),
+            (5, 1, 40.0, [0.5, 0.5]),
+            (5, 2, None, [0.0, 1.0]),
         ]
     ]
-    row = train_mod.seed_mean(rows)  # iteration 5 only; seed 1's missing return left out
+    row = train_mod.seed_mean(rows)  # iteration 5; the last seed's None left out
     assert row["seeds"] == 3 and row["iteration"] == 5 and row["env_steps"] == 320
     assert row["episode_return"] == 25.0
     np.testing.assert_allclose(row["amf/q"], [0.5, 0.5])
