@@ -10,7 +10,8 @@ a 1/N share of the device memory (their small kernels leave a GPU mostly idle, s
 by side cost less device time than in a row; their wall times then count that sharing, and
 `wall.json` records it). `--deadline S` stops every run still going S seconds after the start
 (SIGTERM, so it checkpoints its last chunk, then SIGKILL after a grace period) and keeps what
-it logged; `--tar FILE` packs the run directories without their checkpoints into one file.
+it logged; `--tar FILE` packs the run directories without their checkpoints into one file, and
+`--import TAR_OR_DIR --out benchmarks/results/runs` brings runs into the repository (thinned).
 Each run directory gets `wall.json`: the exact command, device, start and end times, wall
 seconds, whether it finished, and how many runs shared the device.
 """
@@ -145,31 +146,50 @@ def pack(out: Path, tar_path: Path) -> None:
         tar.add(out, arcname=out.name, filter=keep)
 
 
-def import_runs(tar_path: Path, dest: Path, every: int) -> list[Path]:
-    """Unpack a tar from `pack` into `dest`: config.yaml, wall.json, run_info.json, and
-    metrics.jsonl with each seed's rows thinned to every `every`-th iteration (its first and
-    last rows always kept); TensorBoard events and logs stay out of the repository."""
-    keep = ("config.yaml", "wall.json", "run_info.json", "metrics.jsonl")
-    done = []
-    with tarfile.open(tar_path) as tar:
+IMPORTED = ("config.yaml", "wall.json", "run_info.json", "metrics.jsonl")
+
+
+def _thin(text: str, every: int) -> str:
+    """metrics.jsonl with each seed's rows thinned to every `every`-th iteration, its first and
+    last rows always kept."""
+    rows = [json.loads(line) for line in text.splitlines() if line.strip()]
+    first, last = {}, {}
+    for i, row in enumerate(rows):
+        first.setdefault(row.get("seed", 0), i)
+        last[row.get("seed", 0)] = i
+    ends = {*first.values(), *last.values()}
+    rows = [r for i, r in enumerate(rows) if i in ends or r["iteration"] % every == 0]
+    return "".join(json.dumps(r) + "\n" for r in rows)
+
+
+def _run_files(source: Path):
+    """(run name, file name, text) of the files to import: from a tar made by `pack`
+    (`parent/run/file`), or from a directory of run directories (`source/run/file`), there
+    only runs that have ended (with a `wall.json`), not those still going."""
+    if source.is_dir():
+        for path in sorted(source.glob("*/*")):
+            if path.name in IMPORTED and path.is_file() and (path.parent / "wall.json").exists():
+                yield path.parent.name, path.name, path.read_text()
+        return
+    with tarfile.open(source) as tar:
         for member in tar.getmembers():
             parts = Path(member.name).parts
-            if len(parts) != 3 or parts[2] not in keep or not member.isfile():
-                continue
-            run_dir = dest / parts[1]
-            run_dir.mkdir(parents=True, exist_ok=True)
-            text = tar.extractfile(member).read().decode()
-            if parts[2] == "metrics.jsonl":
-                rows = [json.loads(line) for line in text.splitlines() if line.strip()]
-                first, last = {}, {}
-                for i, row in enumerate(rows):
-                    first.setdefault(row.get("seed", 0), i)
-                    last[row.get("seed", 0)] = i
-                ends = {*first.values(), *last.values()}
-                rows = [r for i, r in enumerate(rows) if i in ends or r["iteration"] % every == 0]
-                text = "".join(json.dumps(r) + "\n" for r in rows)
-                done.append(run_dir)
-            (run_dir / parts[2]).write_text(text)
+            if len(parts) == 3 and parts[2] in IMPORTED and member.isfile():
+                yield parts[1], parts[2], tar.extractfile(member).read().decode()
+
+
+def import_runs(source: Path, dest: Path, every: int) -> list[Path]:
+    """Copy runs into `dest` from a tar of `pack` or a directory of run directories (a run
+    made on this machine): config.yaml, wall.json, run_info.json, and metrics.jsonl thinned
+    by `_thin`; checkpoints, TensorBoard events and logs stay out of the repository."""
+    done = []
+    for run, name, text in _run_files(source):
+        run_dir = dest / run
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if name == "metrics.jsonl":
+            text = _thin(text, every)
+            done.append(run_dir)
+        (run_dir / name).write_text(text)
     return done
 
 
@@ -191,11 +211,16 @@ def main(argv=None) -> int:
         "--override", nargs="*", default=[], help="overrides for every run (replace the same keys)"
     )
     parser.add_argument("--tar", default="", help="pack the run directories into this file")
-    parser.add_argument("--import-tar", default="", help="unpack a --tar file into --out, thinned")
-    parser.add_argument("--thin", type=int, default=8, help="--import-tar: keep every N-th row")
+    parser.add_argument(
+        "--import",
+        dest="source",
+        default="",
+        help="copy runs, thinned, into --out from a --tar file or a directory of run directories",
+    )
+    parser.add_argument("--thin", type=int, default=8, help="--import: keep every N-th row")
     args = parser.parse_args(argv)
-    if args.import_tar:
-        for run_dir in import_runs(Path(args.import_tar), Path(args.out), args.thin):
+    if args.source:
+        for run_dir in import_runs(Path(args.source), Path(args.out), args.thin):
             print(run_dir)
         return 0
     if args.list:

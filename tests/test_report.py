@@ -58,27 +58,43 @@ def test_table_compares_at_common_steps_with_welchs_test(tmp_path):
     assert "Not run yet: `h_none`." in table
 
 
-def test_import_thins_rows_but_keeps_each_seeds_first_and_last(tmp_path):
+@pytest.mark.parametrize("source", ["tar", "dir"])
+def test_import_thins_rows_but_keeps_each_seeds_first_and_last(tmp_path, source):
     rows = [
         {"seed": s, "iteration": it, "env_steps": it * 10} for it in range(41, 62) for s in (0, 1)
     ]
-    buf = tmp_path / "c.tar.gz"
-    with tarfile.open(buf, "w:gz") as tar:
-        for name, text in [
-            ("c/r/metrics.jsonl", "".join(json.dumps(r) + "\n" for r in rows)),
-            ("c/r/config.yaml", "seed: 0\n"),
-            ("c/r/log.txt", "noise\n"),
-            ("c/r/tb/events", "x"),
-        ]:
-            data = text.encode()
-            info = tarfile.TarInfo(name)
-            info.size = len(data)
-            tar.addfile(info, io.BytesIO(data))
-    (run_dir,) = experiments.import_runs(buf, tmp_path / "out", every=8)
+    files = [
+        ("c/r/metrics.jsonl", "".join(json.dumps(r) + "\n" for r in rows)),
+        ("c/r/config.yaml", "seed: 0\n"),
+        ("c/r/wall.json", "{}"),
+        ("c/r/log.txt", "noise\n"),
+        ("c/r/tb/events", "x"),
+    ]
+    if source == "tar":
+        src = tmp_path / "c.tar.gz"
+        with tarfile.open(src, "w:gz") as tar:
+            for name, text in files:
+                data = text.encode()
+                info = tarfile.TarInfo(name)
+                info.size = len(data)
+                tar.addfile(info, io.BytesIO(data))
+    else:
+        src = tmp_path / "c"
+        for name, text in files:
+            (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+            (tmp_path / name).write_text(text)
+        (src / "running").mkdir()  # no wall.json yet: still going, left out
+        (src / "running" / "metrics.jsonl").write_text(json.dumps(rows[0]) + "\n")
+    (run_dir,) = experiments.import_runs(src, tmp_path / "out", every=8)
+    assert run_dir == tmp_path / "out" / "r"
     kept = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert sorted({r["iteration"] for r in kept}) == [41, 48, 56, 61]
     assert len(kept) == 8
-    assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml", "metrics.jsonl"]
+    assert sorted(p.name for p in run_dir.iterdir()) == [
+        "config.yaml",
+        "metrics.jsonl",
+        "wall.json",
+    ]
 
 
 def test_experiment_overrides_replace_keys_of_the_same_name():
