@@ -14,7 +14,9 @@ All in one process and one run, so the ratios share the machine's load:
     calls `jax.device_put_replicated`, which JAX removed; this script provides it (here only,
     never in the package) before importing Brax.
 Compile time and steady-state rate are reported separately. JSON goes to
-benchmarks/results/throughput_<platform>.json with machine, device, versions and git commit.
+benchmarks/results/throughput_<platform>.json (`throughput_<platform>_<preset>.json` for a
+preset other than paper) with machine, device, versions and git commit, rewritten after each
+part so that a run cut short keeps what it measured.
 """
 
 import argparse
@@ -166,12 +168,13 @@ def bench_brax(cfg, iterations):
 
 
 def _git_commit():
+    """HEAD, or `$AMF_GIT_COMMIT` where the tree has no .git (the device machine's copy)."""
     try:
         return subprocess.run(
             ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
-        return None
+        return os.environ.get("AMF_GIT_COMMIT")
 
 
 def main():
@@ -194,42 +197,44 @@ def main():
             args.iterations,
             args.repeats,
         ),
+        "brax": lambda: bench_brax(base, args.iterations),
         "amf2": lambda: bench_trainer(base, args.iterations, args.repeats),
         "amf3": lambda: bench_trainer(
             dataclasses.replace(base, method=dataclasses.replace(base.method, num_models=3)),
             args.iterations,
             args.repeats,
         ),
-        "brax": lambda: bench_brax(base, args.iterations),
     }
     results = {}
-    for name, fn in parts.items():
-        if name in args.skip:
-            continue
-        results[name] = fn()
-        print(
-            f"{name:6s} compile {results[name]['compile_s']:7.1f} s   "
-            f"{results[name]['sps']:10.0f} env steps/s",
-            flush=True,
-        )
     device = jax.devices()[0]
-    record = {
-        "env": args.env,
-        "preset": args.preset,
-        "num_envs": base.num_envs,
-        "batch_size": base.batch_size,
-        "results": results,
-        "machine": platform.node(),
-        "cpu_count": os.cpu_count(),
-        "loadavg": os.getloadavg(),
-        "device": device.device_kind,
-        "platform": device.platform,
-        "versions": {"jax": jax.__version__, "python": platform.python_version()},
-        "git_commit": _git_commit(),
-    }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"throughput_{device.platform}.json").write_text(json.dumps(record, indent=2))
+    name = "" if args.preset == "paper" else f"_{args.preset}"
+    path = out / f"throughput_{device.platform}{name}.json"
+    for part, fn in parts.items():
+        if part in args.skip:
+            continue
+        results[part] = fn()
+        print(
+            f"{part:6s} compile {results[part]['compile_s']:7.1f} s   "
+            f"{results[part]['sps']:10.0f} env steps/s",
+            flush=True,
+        )
+        record = {  # rewritten after each part, so a run cut short keeps what it measured
+            "env": args.env,
+            "preset": args.preset,
+            "num_envs": base.num_envs,
+            "batch_size": base.batch_size,
+            "results": results,
+            "machine": platform.node(),
+            "cpu_count": os.cpu_count(),
+            "loadavg": os.getloadavg(),
+            "device": device.device_kind,
+            "platform": device.platform,
+            "versions": {"jax": jax.__version__, "python": platform.python_version()},
+            "git_commit": _git_commit(),
+        }
+        path.write_text(json.dumps(record, indent=2))
     if "brax" in results:
         ref = results["brax"]["sps"]
         print(
