@@ -168,13 +168,16 @@ def bench_brax(cfg, iterations):
 
 
 def _git_commit():
-    """HEAD, or `$AMF_GIT_COMMIT` where the tree has no .git (the device machine's copy)."""
+    """`$AMF_GIT_COMMIT` if set (the device machine's copy of the tree has no .git, or a stale
+    one), else HEAD."""
+    if os.environ.get("AMF_GIT_COMMIT"):
+        return os.environ["AMF_GIT_COMMIT"]
     try:
         return subprocess.run(
             ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
-        return os.environ.get("AMF_GIT_COMMIT")
+        return None
 
 
 def main():
