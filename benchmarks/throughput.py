@@ -12,7 +12,8 @@ All in one process and one run, so the ratios share the machine's load:
     2048 env steps per iteration (batch_size=1 × num_minibatches=32 unrolls of 64... see
     `--brax-*`), 10 epochs of 32 minibatches of 64, MLP(64, 64) tanh networks. Brax 0.14.2
     calls `jax.device_put_replicated`, which JAX removed; this script provides it (here only,
-    never in the package) before importing Brax.
+    never in the package) before importing Brax. Its rate is the median of Brax's own
+    `training/sps` over its epochs 3-5: its second epoch, too, holds a one-off cost.
 Compile time and steady-state rate are reported separately. JSON goes to
 benchmarks/results/throughput_<platform>.json (`throughput_<platform>_<preset>.json` for a
 preset other than paper) with machine, device, versions and git commit, rewritten after each
@@ -33,6 +34,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_env import _make_rollout  # noqa: E402
@@ -129,10 +131,11 @@ def bench_brax(cfg, iterations):
         activation=nn.tanh,
     )
     steps_per_iter = batch * num_minibatches * unroll
+    epochs = 5  # Brax's epochs of `iterations` training steps each, after its initial eval
     brax_ppo.train(
         environment=env,
-        num_timesteps=steps_per_iter * iterations * 2,
-        num_evals=3,
+        num_timesteps=steps_per_iter * iterations * epochs,
+        num_evals=epochs + 1,
         episode_length=cfg.env.episode_length,
         num_envs=cfg.num_envs,
         unroll_length=unroll,
@@ -150,20 +153,26 @@ def bench_brax(cfg, iterations):
         progress_fn=progress,
         seed=0,
     )
-    # stamps: after the initial eval, after epoch 1 (compile + run), after epoch 2 (run only).
-    (_, t_a, _), (s1, t_b, _), (s2, t_c, reported) = stamps[:3]
-    # Brax's training/sps times its training epoch alone; the wall time between callbacks also
-    # holds an evaluation of num_eval_envs x episode_length steps, which our trainer never runs.
+    # stamps: after the initial eval, then after each epoch. Not only Brax's first epoch but
+    # also its second one holds a one-off cost, most likely a recompile (cause not found):
+    # on this CPU its training/sps was 226 against 7,500-11,700 for epochs 3-5. So the steady
+    # state is the median over epochs 3 onwards.
+    times = [t for _, t, _ in stamps]
+    walls = np.diff(times).tolist()  # per epoch, its eval included
+    steady = slice(2, None)
+    wall = statistics.median(walls[steady])
     return {
-        "compile_s": t_b - t_a - (t_c - t_b),
-        "sps": float(reported),
-        "sps_wall_with_eval": (s2 - s1) / (t_c - t_b),
+        "compile_s": times[2] - times[0] - 2 * wall,
+        "sps": statistics.median(float(r) for _, _, r in stamps[1:][steady]),
+        "sps_wall_with_eval": steps_per_iter * iterations / wall,
+        "sps_by_epoch": [float(r) for _, _, r in stamps[1:]],
         "steps_per_iteration": steps_per_iter,
         "unroll_length": unroll,
         "batch_size": batch,
         "num_minibatches": num_minibatches,
-        "note": "sps: Brax's own training/sps of its second epoch (training only); "
-        "sps_wall_with_eval: wall time between progress callbacks, eval rollouts included",
+        "note": "sps: median of Brax's own training/sps (training only) over epochs 3-5 of "
+        f"{iterations} iterations each (epochs 1 and 2 compile); sps_wall_with_eval: the same "
+        "epochs timed by wall clock between progress callbacks, eval rollouts included",
     }
 
 
