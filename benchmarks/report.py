@@ -12,6 +12,7 @@ at the env steps every run of the section reached, with Welch's t-test p-value t
 the section's reference run (its AMF run, but for the diagnostics); at the end, the episode
 length, the undelayed extrinsic reward per env step, the normalised intrinsic reward (means
 over seeds) and the learned α (mean ± σ); and the run's wall time and device.
+Text outside the markers is left alone.
 """
 
 import argparse

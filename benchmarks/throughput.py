@@ -223,6 +223,20 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     name = "" if args.preset == "paper" else f"_{args.preset}"
     path = out / f"throughput_{device.platform}{name}.json"
+    record = {
+        "env": args.env,
+        "preset": args.preset,
+        "num_envs": base.num_envs,
+        "batch_size": base.batch_size,
+        "results": results,
+        "machine": platform.node(),
+        "cpu_count": os.cpu_count(),
+        "loadavg": None,
+        "device": device.device_kind,
+        "platform": device.platform,
+        "versions": {"jax": jax.__version__, "python": platform.python_version()},
+        "git_commit": _git_commit(),
+    }
     for part, fn in parts.items():
         if part in args.skip:
             continue
@@ -232,21 +246,8 @@ def main():
             f"{results[part]['sps']:10.0f} env steps/s",
             flush=True,
         )
-        record = {  # rewritten after each part, so a run cut short keeps what it measured
-            "env": args.env,
-            "preset": args.preset,
-            "num_envs": base.num_envs,
-            "batch_size": base.batch_size,
-            "results": results,
-            "machine": platform.node(),
-            "cpu_count": os.cpu_count(),
-            "loadavg": os.getloadavg(),
-            "device": device.device_kind,
-            "platform": device.platform,
-            "versions": {"jax": jax.__version__, "python": platform.python_version()},
-            "git_commit": _git_commit(),
-        }
-        path.write_text(json.dumps(record, indent=2))
+        # rewritten after each part, so a run cut short keeps what it measured
+        path.write_text(json.dumps(dict(record, loadavg=os.getloadavg()), indent=2))
     if "brax" in results:
         ref = results["brax"]["sps"]
         print(
