@@ -1,11 +1,54 @@
-"""Shared test setup: a persistent compilation cache outside the repo (AMF_JAX_TEST_CACHE)."""
+"""Shared test setup: a persistent compilation cache outside the repo (AMF_JAX_TEST_CACHE),
+and the tiny AMF run that several test files check."""
 
 import os
 
 import jax
+import pytest
 
 _CACHE = os.environ.get("AMF_JAX_TEST_CACHE", os.path.expanduser("~/.cache/amf_jax/jax_cache"))
 os.makedirs(_CACHE, exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_collection_modifyitems(items):
+    """Under `--dist loadgroup` (pyproject.toml) each test file runs on one xdist worker, and
+    the tests that share `tiny_amf_run` (test_trainer, test_parallel) run on the same one."""
+    for item in items:
+        group = "tiny_amf" if "tiny_amf_run" in item.fixturenames else item.module.__name__
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
+def _tiny_amf_config(overrides=()):
+    """Smoke AMF on Hopper: one warm-up and one training iteration of 128 env steps."""
+    import dataclasses
+
+    from amf_jax import train
+
+    cfg = train.load_config(["env=hopper", "method=amf", "preset=smoke", *overrides])
+    return dataclasses.replace(cfg, warmup_batches=1, total_steps=cfg.batch_size * 2)
+
+
+@pytest.fixture(scope="session")
+def tiny_amf_config():
+    """The config builder of the shared tiny AMF run, for variants of it."""
+    return _tiny_amf_config
+
+
+@pytest.fixture(scope="session")
+def tiny_amf_run():
+    """init, then a warm-up and two training iterations of one jitted `iteration` (seed 0):
+    (trainer, states, metrics, step). Shared by test_trainer and test_parallel (one compile)."""
+    from amf_jax import trainer as trainer_lib
+
+    trainer = trainer_lib.make_trainer(_tiny_amf_config())
+    step = jax.jit(trainer.iteration)
+    states = [jax.jit(trainer.init)(jax.random.PRNGKey(0))]
+    metrics = []
+    for _ in range(3):
+        s, m = step(states[-1])
+        states.append(s)
+        metrics.append(jax.device_get(m))
+    return trainer, states, metrics, step

@@ -1,4 +1,9 @@
-"""Data-parallel training over 2 forced host devices equals one device up to float rounding."""
+"""Data-parallel training over 2 forced host devices equals one device up to float rounding.
+
+The one-device side is the shared tiny AMF run of conftest.py (compiled in this process); the
+two-device side runs in a subprocess with 2 forced host devices, started first so that the two
+compiles overlap on the CI's two cores.
+"""
 
 import json
 import os
@@ -18,37 +23,44 @@ SCRIPT = textwrap.dedent(
     from amf_jax import parallel, train, trainer as trainer_lib
 
     assert jax.device_count() == 2, jax.devices()
-    cfg = train.load_config(["env=hopper", "preset=smoke"])
+    cfg = train.load_config(["env=hopper", "method=amf", "preset=smoke"])
     cfg = dataclasses.replace(cfg, warmup_batches=1, total_steps=2 * cfg.batch_size)
     trainer = trainer_lib.make_trainer(cfg)
-    out = {}
-    for n in (1, 2):
-        state = parallel.place(jax.jit(trainer.init)(jax.random.PRNGKey(0)), n)
-        step = jax.jit(trainer.iteration)
-        rows = []
-        for _ in range(3):
-            state, m = step(state)
-            rows.append({k: jax.device_get(v).tolist() for k, v in m.items()})
-        shards = state.env_state.obs.sharding
-        out[n] = {"rows": rows, "devices": len(shards.device_set)}
-    json.dump(out, sys.stdout)
+    state = parallel.place(jax.jit(trainer.init)(jax.random.PRNGKey(0)), 2)
+    step = jax.jit(trainer.iteration)
+    rows = []
+    for _ in range(3):
+        state, m = step(state)
+        rows.append({k: jax.device_get(v).tolist() for k, v in m.items()})
+    devices = len(state.env_state.obs.sharding.device_set)
+    json.dump({"rows": rows, "devices": devices, "config": str(cfg)}, sys.stdout)
     """
 )
 
 
-def test_two_devices_match_one_device():
+def test_two_devices_match_one_device(request):
     env = dict(os.environ)
     env["XLA_FLAGS"] = (
         env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     ).strip()
-    proc = subprocess.run(
-        [sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, timeout=900
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
     )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
-    one, two = out["1"], out["2"]
-    assert one["devices"] == 1 and two["devices"] == 2
-    for r1, r2 in zip(one["rows"], two["rows"], strict=True):
+    try:
+        trainer, states, metrics, _ = request.getfixturevalue("tiny_amf_run")
+        out, err = proc.communicate(timeout=900)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    two = json.loads(out.strip().splitlines()[-1])
+    assert two["config"] == str(trainer.config), "the two sides must run the same config"
+    assert two["devices"] == 2 and len(states[-1].env_state.obs.sharding.device_set) == 1
+    assert len(two["rows"]) == len(metrics) == 3
+    for r1, r2 in zip(metrics, two["rows"], strict=True):
         assert r1.keys() == r2.keys()
         for key in r1:
             a, b = np.asarray(r1[key], float), np.asarray(r2[key], float)

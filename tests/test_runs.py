@@ -84,6 +84,7 @@ def reference(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("reference")
     proc = _cli(*ARGS, f"run_dir={run_dir}")
     assert proc.returncode == 0, proc.stderr[-3000:]
+    (run_dir.parent / "stdout.txt").write_text(proc.stdout)
     return run_dir
 
 
@@ -105,6 +106,11 @@ def test_reference_run_writes_rows_checkpoints_and_run_info(reference):
     info = json.loads((reference / "run_info.json").read_text())["starts"]
     assert len(info) == 1 and info[0]["amf_jax"] and info[0]["resumed_at_iteration"] is None
     assert (reference / "tb" / "seed_0").is_dir()
+    assert (reference / "config.yaml").exists()
+    for key in ("episode_return", "amf/alpha", "amf/q", "model/kl", "sps", "ppo/value_loss"):
+        assert key in rows[-1]
+    assert rows[-1]["amf/alpha"] != 0.0
+    assert "steps 5120" in (reference.parent / "stdout.txt").read_text()
 
 
 @pytest.mark.slow

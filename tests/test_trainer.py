@@ -1,9 +1,6 @@
-"""One real smoke iteration of the trainer on MJX Hopper, vmapped seeds, and the CLI run."""
+"""One real smoke iteration of the trainer on MJX Hopper, vmapped seeds (CLI runs: test_runs)."""
 
 import dataclasses
-import json
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -11,33 +8,13 @@ import numpy as np
 import pytest
 
 from amf_jax import dynamics, meta
-from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 
 pytestmark = pytest.mark.slow
 
 
-def _tiny(overrides=()):
-    cfg = train_mod.load_config(["env=hopper", "method=amf", "preset=smoke", *overrides])
-    return dataclasses.replace(cfg, warmup_batches=1, total_steps=cfg.batch_size * 2)
-
-
-@pytest.fixture(scope="module")
-def run():
-    """init, then a warm-up iteration and two training iterations of one jitted `iteration`."""
-    trainer = trainer_lib.make_trainer(_tiny())
-    step = jax.jit(trainer.iteration)
-    states = [jax.jit(trainer.init)(jax.random.PRNGKey(0))]
-    metrics = []
-    for _ in range(3):
-        s, m = step(states[-1])
-        states.append(s)
-        metrics.append(jax.device_get(m))
-    return trainer, states, metrics, step
-
-
-def test_warmup_fills_the_buffer_without_counting_steps(run):
-    trainer, states, metrics, _ = run
+def test_warmup_fills_the_buffer_without_counting_steps(tiny_amf_run):
+    trainer, states, metrics, _ = tiny_amf_run
     batch = trainer.config.batch_size
     assert int(states[0].replay.size) == 0
     assert int(states[1].replay.size) == batch and int(states[1].env_steps) == 0
@@ -48,8 +25,8 @@ def test_warmup_fills_the_buffer_without_counting_steps(run):
     assert all(jax.tree.leaves(same))
 
 
-def test_training_iteration_metrics_are_finite_and_alpha_moves(run):
-    _, states, metrics, _ = run
+def test_training_iteration_metrics_are_finite_and_alpha_moves(tiny_amf_run):
+    _, states, metrics, _ = tiny_amf_run
     for m in metrics[1:]:
         for k, v in m.items():
             if k not in ("episode_return", "episode_length"):
@@ -66,8 +43,8 @@ def test_training_iteration_metrics_are_finite_and_alpha_moves(run):
     assert all(jax.tree.leaves(changed))
 
 
-def test_one_step_snapshot_is_the_previous_iterations_models(run):
-    _, states, _, _ = run
+def test_one_step_snapshot_is_the_previous_iterations_models(tiny_amf_run):
+    _, states, _, _ = tiny_amf_run
     for before, after in ((states[1], states[2]), (states[2], states[3])):
         prev = after.intrinsic.prev_models
         eq = jax.tree.map(np.array_equal, prev, before.intrinsic.models)
@@ -78,8 +55,8 @@ def test_one_step_snapshot_is_the_previous_iterations_models(run):
         assert any(jax.tree.leaves(moved))
 
 
-def test_intrinsic_input_is_eq15_on_the_batch(run):
-    trainer, states, _, _ = run
+def test_intrinsic_input_is_eq15_on_the_batch(tiny_amf_run):
+    trainer, states, _, _ = tiny_amf_run
     state, batch = jax.jit(trainer.collect)(states[3])
     from amf_jax.intrinsic import amf
 
@@ -109,15 +86,17 @@ def test_intrinsic_input_is_eq15_on_the_batch(run):
     assert np.isfinite(float(g))
 
 
-def test_iteration_does_not_retrace(run):
-    _, states, _, step = run
-    before = step._cache_size()
+def test_iteration_compiles_once(tiny_amf_run):
+    # The fresh state from `init` and the state `iteration` returns must have the same avals
+    # (weak types included), else the second call compiles the whole iteration again.
+    _, states, _, step = tiny_amf_run
     step(states[-1])
-    assert step._cache_size() == before
+    assert step._cache_size() == 1
 
 
-def test_vmap_train_over_two_seeds_gives_two_different_finite_results():
-    cfg = dataclasses.replace(_tiny(), warmup_batches=1, total_steps=_tiny().batch_size)
+def test_vmap_train_over_two_seeds_gives_two_different_finite_results(tiny_amf_config):
+    cfg = tiny_amf_config()
+    cfg = dataclasses.replace(cfg, total_steps=cfg.batch_size)
     trainer = trainer_lib.make_trainer(cfg)
     states, metrics = jax.jit(jax.vmap(trainer.train))(jax.random.split(jax.random.PRNGKey(1), 2))
     alpha = np.asarray(states.intrinsic.alpha)
@@ -126,30 +105,3 @@ def test_vmap_train_over_two_seeds_gives_two_different_finite_results():
     assert np.all(np.isfinite(loss)) and loss[0] != loss[1]
     p0, p1 = (jax.tree.map(lambda x, i=i: x[i], states.policy.params) for i in (0, 1))
     assert not np.array_equal(jax.tree.leaves(p0)[0], jax.tree.leaves(p1)[0])
-
-
-def test_cli_smoke_run_writes_metrics(tmp_path):
-    run_dir = tmp_path / "run"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "amf_jax.train",
-            "env=hopper",
-            "method=amf",
-            "preset=smoke",
-            "total_steps=512",
-            f"run_dir={run_dir}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [r["env_steps"] for r in rows] == [128, 256, 384, 512]
-    for key in ("episode_return", "amf/alpha", "amf/q", "model/kl", "sps", "ppo/value_loss"):
-        assert key in rows[-1]
-    assert rows[-1]["amf/alpha"] != 0.0
-    assert (run_dir / "config.yaml").exists()
-    assert "steps 512" in proc.stdout

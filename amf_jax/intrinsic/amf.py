@@ -62,7 +62,9 @@ def kld_ensemble(cfg, obs_size: int, action_size: int, k: int) -> KLDEnsemble:
     target = cfg.method.model_target
 
     def init(key):
-        return dynamics.init(key, obs_size + action_size, obs_size, mcfg), jnp.full((k,), 1.0 / k)
+        return dynamics.init(key, obs_size + action_size, obs_size, mcfg), jnp.full(
+            (k,), 1.0 / k, jnp.float32
+        )
 
     def update(state, replay_state, obs_stats, key):
         key_sample, key_fit = jax.random.split(key)
