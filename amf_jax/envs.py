@@ -100,7 +100,9 @@ class EpisodeWrapper(Wrapper):
         new_episode = state.done > 0
         length_tm1 = jnp.where(new_episode, 0, state.info["episode/length"])
         return_tm1 = jnp.where(new_episode, 0.0, state.info["episode/return"])
-        nstate = self.env.step(state, action)
+        # Envs without a termination rule (brax's halfcheetah) return the incoming `done`
+        # unchanged: after a time limit every later step would be done. They see done = 0.
+        nstate = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
         reward = jnp.asarray(nstate.reward, _F32)
         terminated = jnp.asarray(nstate.done, _F32)
         length = length_tm1 + 1

@@ -26,14 +26,17 @@ def make_mesh(num_devices: int) -> Mesh:
 
 
 def state_shardings(state, mesh: Mesh, env_axis: int = 0):
-    """NamedShardings for a TrainState: env_state split on `env_axis`, the rest replicated.
+    """NamedShardings for a TrainState: the per-environment fields (env_state and the
+    discounted return of the reward normaliser) split on `env_axis`, the rest replicated.
 
     env_axis is 0 for one seed and 1 when seeds are vmapped (leading seed axis).
     """
     replicated = NamedSharding(mesh, PartitionSpec())
     split = NamedSharding(mesh, PartitionSpec(*([None] * env_axis), AXIS))
     shardings = jax.tree.map(lambda _: replicated, state)
-    return shardings._replace(env_state=jax.tree.map(lambda _: split, state.env_state))
+    return shardings._replace(
+        env_state=jax.tree.map(lambda _: split, state.env_state), discounted_return=split
+    )
 
 
 def place(state, num_devices: int, env_axis: int = 0):
@@ -42,3 +45,21 @@ def place(state, num_devices: int, env_axis: int = 0):
         return state
     mesh = make_mesh(num_devices)
     return jax.device_put(state, state_shardings(state, mesh, env_axis))
+
+
+def jit_shardings(state, num_devices: int, env_axis: int = 0) -> dict:
+    """`jax.jit` keywords for a program `state -> (state, metrics)` on `num_devices` devices.
+
+    The state comes out with the shardings it went in with (left to itself, XLA's propagation
+    may choose others, e.g. split a per-env array that went in replicated, and a compiled
+    program refuses an input laid out unlike its compile-time argument: the second call of
+    the chunk program would fail); metrics come out replicated. Empty for one device.
+    """
+    if num_devices == 1:
+        return {}
+    mesh = make_mesh(num_devices)
+    shardings = state_shardings(state, mesh, env_axis)
+    return {
+        "in_shardings": (shardings,),
+        "out_shardings": (shardings, NamedSharding(mesh, PartitionSpec())),
+    }

@@ -360,9 +360,11 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
         _truncate_metrics(metrics_path, done)
         purge = int(record["env_steps"]) + 1
     # Data parallel: environments split over num_devices devices, the rest replicated.
-    state = parallel.place(jax.device_put(host), cfg.num_devices, 0 if cfg.num_seeds == 1 else 1)
+    env_axis = 0 if cfg.num_seeds == 1 else 1
+    state = parallel.place(jax.device_put(host), cfg.num_devices, env_axis)
     del host
-    compiled = jax.jit(chunk_fn, donate_argnums=0).lower(state).compile()
+    placed = parallel.jit_shardings(state, cfg.num_devices, env_axis)
+    compiled = jax.jit(chunk_fn, donate_argnums=0, **placed).lower(state).compile()
     compile_s = time.perf_counter() - t0
     train_steps = cfg.num_iterations * cfg.batch_size
     show = progress.make(

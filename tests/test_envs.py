@@ -256,3 +256,49 @@ def test_sizes_match_brax(name):
     ref_obs = jax.eval_shape(ref.reset, jax.random.PRNGKey(0)).obs
     assert env.observation_size == ref_obs.shape[-1]
     assert env.action_size == ref.action_size
+
+
+class _NeverDone(brax_envs.Env):
+    """A stub env without a termination rule, like brax's halfcheetah: its step returns the
+    incoming `done`. pipeline_state and obs count the steps since its reset."""
+
+    def reset(self, rng):
+        del rng
+        zero = jnp.zeros((), jnp.float32)
+        return brax_envs.State(zero, jnp.zeros((1,)), zero, zero, {})
+
+    def step(self, state, action):
+        del action
+        t = state.pipeline_state + 1.0
+        return state.replace(pipeline_state=t, obs=t[None], reward=jnp.ones(()))
+
+    @property
+    def observation_size(self):
+        return 1
+
+    @property
+    def action_size(self):
+        return 1
+
+    @property
+    def backend(self):
+        return "stub"
+
+
+def test_time_limit_restarts_an_env_without_termination():
+    # Episodes of 5 steps, 12 steps: done on steps 5 and 10 only (1-based), lengths cycling,
+    # the obs counting again from the cached reset (0) after each done.
+    env = envs.AutoResetWrapper(envs.DelayedRewardWrapper(envs.EpisodeWrapper(_NeverDone(), 5), 3))
+    state = env.reset(jax.random.PRNGKey(0))
+    done, length, obs, reward = [], [], [], []
+    for _ in range(12):
+        state = env.step(state, jnp.zeros((1,)))
+        done.append(float(state.done))
+        length.append(int(state.info["episode/length"]))
+        obs.append(float(state.obs[0]))
+        reward.append(float(state.reward))
+    np.testing.assert_array_equal(done, [0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(length, [1, 2, 3, 4, 5, 1, 2, 3, 4, 5, 1, 2])
+    np.testing.assert_array_equal(obs, [1, 2, 3, 4, 0, 1, 2, 3, 4, 0, 1, 2])
+    # Δ = 3 within each 5-step episode: releases of 3 at step 3 and of the remaining 2 at done.
+    np.testing.assert_array_equal(reward, [0, 0, 3, 0, 2, 0, 0, 3, 0, 2, 0, 0])

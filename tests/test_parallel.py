@@ -27,7 +27,9 @@ SCRIPT = textwrap.dedent(
     cfg = dataclasses.replace(cfg, warmup_batches=1, total_steps=2 * cfg.batch_size)
     trainer = trainer_lib.make_trainer(cfg)
     state = parallel.place(jax.jit(trainer.init)(jax.random.PRNGKey(0)), 2)
-    step = jax.jit(trainer.iteration)
+    # As train.py does: one AOT-compiled program, which refuses inputs laid out otherwise than
+    # at compile time, so three calls also check that the state keeps its shardings.
+    step = jax.jit(trainer.iteration, **parallel.jit_shardings(state, 2)).lower(state).compile()
     rows = []
     for _ in range(3):
         state, m = step(state)

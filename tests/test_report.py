@@ -110,3 +110,20 @@ def test_every_experiment_is_a_valid_config(name):
     assert cfg.num_seeds == 10 and cfg.batch_size == 2048 and cfg.env.delay in (0, 40)
     # Whole chunks of log_every iterations (warm-up included), so the host syncs every 8.
     assert (cfg.warmup_batches + cfg.num_iterations) % cfg.log_every == 0
+
+
+def test_multigpu_measures_the_median_rate_and_compares_with_one_device(tmp_path):
+    import multigpu
+
+    one = _run(tmp_path / "d1", "amf", [10.0, 12.0, 14.0], 3000)
+    rows = [json.loads(line) for line in (one / "metrics.jsonl").read_text().splitlines()]
+    for row in rows:  # chunk rates 100, 400, 200 at 1000, 2000, 3000 steps; compile 30 s
+        row.update(sps=[100.0, 400.0, 200.0][row["iteration"] - 1], compile_s=30.0)
+    (one / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    m1 = multigpu.measure(one)
+    assert (m1["sps"], m1["compile_s"], m1["env_steps"]) == (200.0, 30.0, 3000)
+    assert m1["final_return"] == [10.0, 12.0, 14.0] and m1["final_return_mean"] == 12.0
+    m4 = dict(m1, sps=600.0)
+    cmp = multigpu.compare(m1, m4, 4)
+    assert cmp["speedup"] == 3.0 and cmp["efficiency"] == 0.75  # 600 / (4 * 200)
+    assert cmp["p_vs_one_device"] == 1.0  # identical returns
