@@ -5,8 +5,9 @@
 stack, innermost first:
 
 1. the brax env on ``backend='mjx'`` with the MJX Newton solver set to
-   ``solver_iterations`` / ``ls_iterations`` (default 1 / 4 for all six envs, DESIGN.md §5;
-   brax's own hopper and walker2d use 4 / 50),
+   ``solver_iterations`` / ``ls_iterations`` (``make_env``'s default 1 / 4, DESIGN.md §5;
+   brax's own hopper, walker2d and halfcheetah use 4 / 50, and ``configs/env/halfcheetah.yaml``
+   keeps 4 / 50: at 1 / 4 its physics diverges to NaN under random actions),
 2. ``EpisodeWrapper``: time limit, truncation flag, undelayed episode return and length,
 3. ``DelayedRewardWrapper``: the sparse setting of the paper (Δ = ``delay``),
 4. ``AutoResetWrapper``: records the true next observation, then swaps in a cached fresh
