@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+import experiments
 import numpy as np
 import report
 from scipy import stats
@@ -96,8 +97,7 @@ def main(argv=None) -> int:
     skipped = sorted(set(args.devices) - set(counts))
     if skipped:
         print(f"multigpu.py: {available} device(s) here; skipping D = {skipped}", file=sys.stderr)
-    merged = {o.split("=", 1)[0]: o for o in (*DEFAULT, *args.override)}
-    overrides = list(merged.values())
+    overrides = experiments._merge(DEFAULT, args.override)
     record = {
         "device": kind,
         "devices_available": available,
