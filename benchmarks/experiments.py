@@ -6,12 +6,13 @@
 
 Each experiment is one `python -m amf_jax.train` process (10 seeds vmapped, `preset=paper`
 unless it says otherwise). `--parallel N` runs N of them at once on the one device, each with
-a 1/N share of the device memory (their small kernels leave a GPU mostly idle, so runs side
-by side cost less device time than in a row; their wall times then count that sharing, and
-`wall.json` records it). `--deadline S` stops every run still going S seconds after the start
-(SIGTERM, so it checkpoints its last chunk, then SIGKILL after a grace period) and keeps what
-it logged; `--tar FILE` packs the run directories without their checkpoints into one file, and
-`--import TAR_OR_DIR --out benchmarks/results/runs` brings runs into the repository (thinned).
+a 1/N share of the device memory (their small kernels leave a GPU mostly idle; their wall
+times then count that sharing, and `wall.json` records it). `--deadline S` stops every run
+still going S seconds after the start (SIGTERM, so it checkpoints its last chunk, then SIGKILL
+after `--grace` seconds) and keeps what it logged; SIGINT or SIGTERM to this process does the
+same at once and starts no further runs; `--tar FILE` packs the run directories without their
+checkpoints into one file, and `--import TAR_OR_DIR --out benchmarks/results/runs` brings runs
+into the repository (thinned).
 Each run directory gets `wall.json`: the exact command, device, start and end times, wall
 seconds, whether it finished, and how many runs shared the device.
 """
@@ -87,7 +88,31 @@ def _stop(proc: subprocess.Popen, grace: float) -> None:
             proc.wait()
 
 
-def run(names, out: Path, parallel: int, deadline: float, extra: list[str], grace: float):
+def run(
+    names,
+    out: Path,
+    parallel: int,
+    deadline: float,
+    extra: list[str],
+    grace: float,
+    program: tuple[str, ...] = ("-m", "amf_jax.train"),
+):
+    """Run the named experiments, `parallel` at a time, until done, the deadline, or SIGINT/
+    SIGTERM to this process: those stop the runs as the deadline does (each checkpoints, gets
+    its wall.json) and start no more."""
+    received: list[int] = []
+    handlers = {s: signal.signal(s, lambda n, _: received.append(n)) for s in _STOP_SIGNALS}
+    try:
+        _run(names, out, parallel, deadline, extra, grace, program, received)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _run(names, out, parallel, deadline, extra, grace, program, received):
     start = time.time()
     device = _device()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -101,13 +126,13 @@ def run(names, out: Path, parallel: int, deadline: float, extra: list[str], grac
             run_dir = out / name
             run_dir.mkdir(parents=True, exist_ok=True)
             overrides = _merge(EXPERIMENTS[name], [f"run_dir={run_dir}", "progress=lines", *extra])
-            cmd = [sys.executable, "-m", "amf_jax.train", *overrides]
+            cmd = [sys.executable, *program, *overrides]
             log = open(run_dir / "log.txt", "w")
             print(f"[{time.time() - start:6.0f} s] start {name}: {shlex.join(cmd)}", flush=True)
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
             running[name] = (proc, time.time(), cmd, log)
         time.sleep(1.0)
-        over = deadline and time.time() - start > deadline
+        over = bool(received) or bool(deadline and time.time() - start > deadline)
         for name, (proc, t0, cmd, log) in list(running.items()):
             if over:
                 _stop(proc, grace)
@@ -117,14 +142,15 @@ def run(names, out: Path, parallel: int, deadline: float, extra: list[str], grac
             log.close()
             record = {
                 "name": name,
-                "command": "python -m amf_jax.train " + shlex.join(cmd[3:]),
+                "command": "python " + shlex.join(cmd[1:]),
                 "device": device,
                 "returncode": proc.returncode,
                 "finished": proc.returncode == 0,
                 "wall_s": round(t1 - t0, 1),
                 "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
                 "parallel": parallel,
-                "stopped_at_deadline": bool(over),
+                "stopped_at_deadline": over and not received,
+                "stopped_by_signal": signal.Signals(received[0]).name if received else None,
             }
             (out / name / "wall.json").write_text(json.dumps(record, indent=2))
             print(

@@ -2,8 +2,11 @@
 
 import io
 import json
+import signal
+import subprocess
 import sys
 import tarfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -127,3 +130,47 @@ def test_multigpu_measures_the_median_rate_and_compares_with_one_device(tmp_path
     cmp = multigpu.compare(m1, m4, 4)
     assert cmp["speedup"] == 3.0 and cmp["efficiency"] == 0.75  # 600 / (4 * 200)
     assert cmp["p_vs_one_device"] == 1.0  # identical returns
+
+
+_STUB_RUN = """
+import pathlib, signal, sys, time
+run_dir = pathlib.Path(next(a for a in sys.argv if a.startswith("run_dir="))[8:])
+def stop(signum, frame):
+    (run_dir / "got").write_text(signal.Signals(signum).name)
+    sys.exit(3)
+signal.signal(signal.SIGTERM, stop)
+(run_dir / "started").write_text("")
+time.sleep(60)
+"""
+
+_ORCHESTRATOR = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+import experiments
+experiments.run(["hopper_ppo", "hopper_amf"], Path(sys.argv[2]), 1, 0, [], 10.0, (sys.argv[3],))
+"""
+
+
+def test_sigterm_to_the_experiments_process_stops_its_run_and_starts_no_more(tmp_path):
+    stub = tmp_path / "stub.py"
+    stub.write_text(_STUB_RUN)
+    bench = Path(experiments.__file__).parent
+    out = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, "-c", _ORCHESTRATOR, str(bench), str(out), str(stub)])
+    started = out / "hopper_ppo" / "started"
+    for _ in range(300):
+        if started.exists():
+            break
+        time.sleep(0.05)
+    assert started.exists()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) == 0
+    # The run got the signal (to checkpoint), its wall.json says why it stopped, and the queued
+    # run was never started.
+    assert (out / "hopper_ppo" / "got").read_text() == "SIGTERM"
+    wall = json.loads((out / "hopper_ppo" / "wall.json").read_text())
+    assert wall["returncode"] == 3 and not wall["finished"]
+    assert wall["stopped_by_signal"] == "SIGTERM" and wall["stopped_at_deadline"] is False
+    assert wall["command"].startswith(f"python {stub} preset=paper")
+    assert not (out / "hopper_amf").exists()
