@@ -55,6 +55,9 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # Diagnostics: does Table 1's beta make the intrinsic reward too large against the scaled
     # delayed reward? The same AMF run with beta / 10.
     "hopper_amf_beta0.002": (*PAPER, "env=hopper", "method=amf", "env.beta=0.002"),
+    # The same program on the other platform: CPU and GPU round floats differently, so the
+    # seeds' trajectories part; how far apart do ten seeds of `hopper_amf` land?
+    "hopper_amf_cpu": (*PAPER, "env=hopper", "method=amf"),
 }
 
 
@@ -88,6 +91,9 @@ def _stop(proc: subprocess.Popen, grace: float) -> None:
             proc.wait()
 
 
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 def run(
     names,
     out: Path,
@@ -107,9 +113,6 @@ def run(
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
-
-
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def _run(names, out, parallel, deadline, extra, grace, program, received):

@@ -46,6 +46,7 @@ SECTIONS = {
         ["hopper_amf_beta0.002", "hopper_amf", "hopper_ppo"],
         "hopper_amf_beta0.002",
     ),
+    "diag_platform": (["hopper_amf_cpu", "hopper_amf"], "hopper_amf_cpu"),
     "fig3a_halfcheetah": (["halfcheetah_amf"], None),
     "fig3bd_walker2d": (
         [

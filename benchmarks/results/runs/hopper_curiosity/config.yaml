@@ -1,10 +1,10 @@
 seed: 0
 num_seeds: 10
 num_devices: 1
-total_steps: 1000000
+total_steps: 999424
 num_envs: 16
 unroll_length: 128
-run_dir: runs/c2/hopper_curiosity
+run_dir: /tmp/cpu_runs/hopper_curiosity
 replay_capacity: 1100000
 warmup_batches: 40
 log_every: 8
