@@ -159,7 +159,7 @@ def test_sigterm_to_the_experiments_process_stops_its_run_and_starts_no_more(tmp
     out = tmp_path / "runs"
     proc = subprocess.Popen([sys.executable, "-c", _ORCHESTRATOR, str(bench), str(out), str(stub)])
     started = out / "hopper_ppo" / "started"
-    for _ in range(300):
+    for _ in range(1200):  # up to 60 s: the CI machine may be busy compiling beside it
         if started.exists():
             break
         time.sleep(0.05)
