@@ -55,10 +55,10 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # Diagnostics: does Table 1's beta make the intrinsic reward too large against the scaled
     # delayed reward? The same AMF run with beta / 10.
     "hopper_amf_beta0.002": (*PAPER, "env=hopper", "method=amf", "env.beta=0.002"),
-    # The same program on the other platform: CPU and GPU round floats differently, so the
-    # seeds' trajectories part; how far apart do ten seeds of `hopper_amf` land?
-    "hopper_amf_cpu": (*PAPER, "env=hopper", "method=amf"),
 }
+# `hopper_amf` itself, run on the other platform: CPU and GPU round floats differently, so the
+# seeds' trajectories part; how far apart do ten seeds land?
+EXPERIMENTS["hopper_amf_cpu"] = EXPERIMENTS["hopper_amf"]
 
 
 def _device() -> str:
