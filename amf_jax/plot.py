@@ -7,9 +7,10 @@ Writes PNGs (matplotlib, Agg):
   group of runs, one panel per environment (paper Fig. 2).
 - `alpha.png`: the meta-learned α against env steps, mean ± σ over seeds (Fig. 3a), for the
   groups that log `amf/alpha` and learn it.
-- `return_vs_k.png`, when runs of one environment differ in `method.num_models` (PPO counts
-  as K = 0): the final return (mean of each seed's last `FINAL_ROWS` rows) against K, mean ± σ
-  over seeds (Fig. 3c–d).
+- `return_vs_k.png`, when runs of one environment differ in K (PPO counts as K = 0,
+  surprise as K = 1, AMF with learned α as its `method.num_models`; static fusions and other
+  methods are not on this axis): the final return (mean of each seed's last `FINAL_ROWS`
+  rows) against K, mean ± σ over seeds (Fig. 3c–d).
 
 Runs are grouped by their `config.yaml` with the keys that don't change the experiment left
 out (`IGNORED`: seed, run_dir, host-loop keys), never by folder names; a run with
@@ -175,20 +176,44 @@ def _band_plot(plt, groups: list[dict], key: str, ylabel: str, path: Path) -> Pa
     return path
 
 
-def _k_plot(plt, groups: list[dict], path: Path) -> Path | None:
+def _k_of(config: dict) -> int | None:
+    """K on Fig. 3c's axis: PPO 0, surprise its one model, AMF with learned α its K; None for
+    every other run (a static fusion, another method), which is not a point of that axis."""
+    name = config.get("method.name")
+    if name == "ppo":
+        return 0
+    if name == "surprise" or (name == "amf" and config.get("method.fusion") == "alpha"):
+        k = config.get("method.num_models")
+        return None if k is None else int(k)
+    return None
+
+
+def k_axis(groups: list[dict]) -> dict[str, dict[int, np.ndarray]]:
+    """{env: {K: final return per seed}} for the environments with runs at two or more K.
+
+    One group per K: where two groups land on one K (e.g. AMF at two values of β), the
+    environment is left out with a warning instead of pooling different experiments."""
     panels = {}
     for env, gs in _by_env(groups).items():
-        ks = {}
+        ks: dict[int, list[dict]] = {}
         for g in gs:
-            k = (
-                0
-                if g["config"].get("method.name") == "ppo"
-                else g["config"].get("method.num_models")
-            )
+            k = _k_of(g["config"])
             if k is not None:
-                ks.setdefault(int(k), []).append(final_return(g))
-        if len(ks) > 1:
-            panels[env] = {k: np.concatenate(v) for k, v in sorted(ks.items())}
+                ks.setdefault(k, []).append(g)
+        shared = {k: v for k, v in ks.items() if len(v) > 1}
+        if len(ks) < 2:
+            continue
+        if shared:
+            k, v = min(shared.items())
+            labels = ", ".join(g["label"] for g in v)
+            print(f"amf_jax.plot: no K plot for {env}: K = {k} has {labels}", file=sys.stderr)
+        else:
+            panels[env] = {k: final_return(v[0]) for k, v in sorted(ks.items())}
+    return panels
+
+
+def _k_plot(plt, groups: list[dict], path: Path) -> Path | None:
+    panels = k_axis(groups)
     if not panels:
         return None
     fig, axes = _panels(plt, len(panels))

@@ -172,8 +172,12 @@ def main(argv=None) -> int:
     for section, (names, reference) in SECTIONS.items():
         present = [runs / n for n in names if (runs / n / "metrics.jsonl").exists()]
         if present:
-            for path in plot_lib.plot(present, results / "report" / section):
+            drawn = plot_lib.plot(present, results / "report" / section)
+            for path in drawn:
                 print(path.relative_to(results))
+            # A plot that the runs no longer support (e.g. a K axis) must not stay behind.
+            for stale in set((results / "report" / section).glob("*.png")) - set(drawn):
+                stale.unlink()
         table = section_table(names, reference, runs)
         pattern = re.compile(rf"(<!-- table:{section} -->\n).*?(<!-- /table -->)", flags=re.DOTALL)
         if not pattern.search(text):

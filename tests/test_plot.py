@@ -9,7 +9,7 @@ import yaml
 from amf_jax import plot
 
 
-def _run(path, method, k, seeds, alpha_scale=1.0, offset=0.0):
+def _run(path, method, k, seeds, alpha_scale=1.0, offset=0.0, fusion="alpha", beta=0.02):
     """A synthetic run: config.yaml like the trainer's, 4 rows per seed in metrics.jsonl."""
     path.mkdir(parents=True)
     config = {
@@ -18,7 +18,7 @@ def _run(path, method, k, seeds, alpha_scale=1.0, offset=0.0):
         "run_dir": str(path),
         "env": {"name": "hopper", "delay": 40},
         "ppo": {"hidden": [64, 64]},
-        "method": {"name": method, "num_models": k, "fusion": "alpha"},
+        "method": {"name": method, "num_models": k, "fusion": fusion, "beta": beta},
     }
     (path / "config.yaml").write_text(yaml.safe_dump(config))
     rows = []
@@ -90,6 +90,25 @@ def test_cli_writes_the_three_pngs(runs, tmp_path, capsys):
 def test_no_k_plot_when_runs_share_k(runs, tmp_path):
     paths = plot.plot(runs[:2], tmp_path / "p")
     assert sorted(p.name for p in paths) == ["alpha.png", "learning_curves.png"]
+
+
+def test_k_axis_has_learned_alpha_only_and_never_pools_two_experiments(tmp_path, capsys):
+    ppo = _run(tmp_path / "ppo", "ppo", 2, [0, 1], offset=-5.0)
+    learned = _run(tmp_path / "a", "amf", 2, [0, 1, 2])
+    static = _run(tmp_path / "m", "amf", 2, [0, 1], offset=500.0, fusion="max")
+    other = _run(tmp_path / "c", "curiosity", 2, [0], offset=900.0)
+    # Seed s returns offset + 10 i + s at rows i = 1..4 (seed 0: none at i = 1), so its final
+    # return over the last 5 rows is offset + 25 + s, and offset + 30 for seed 0.
+    panels = plot.k_axis(plot.group_runs([ppo, learned, static, other]))
+    assert list(panels) == ["hopper"] and list(panels["hopper"]) == [0, 2]
+    np.testing.assert_allclose(panels["hopper"][0], [25.0, 21.0])
+    np.testing.assert_allclose(panels["hopper"][2], [30.0, 26.0, 27.0])
+    assert capsys.readouterr().err == ""
+    # Two learned-α runs at K = 2 that differ in β: no panel rather than one mixed point.
+    small_beta = _run(tmp_path / "b", "amf", 2, [0, 1], beta=0.002)
+    assert plot.k_axis(plot.group_runs([ppo, learned, small_beta])) == {}
+    err = capsys.readouterr().err
+    assert "no K plot for hopper: K = 2 has" in err and "beta=0.002" in err
 
 
 def test_missing_metrics_is_an_error(tmp_path, capsys):

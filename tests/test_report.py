@@ -61,6 +61,18 @@ def test_table_compares_at_common_steps_with_welchs_test(tmp_path):
     assert "Not run yet: `h_none`." in table
 
 
+def test_report_redraws_a_sections_plots_and_removes_those_its_runs_no_longer_make(tmp_path):
+    _run(tmp_path / "runs" / "hopper_nodelay_ppo", "ppo", [4.0, 8.0], 3000)
+    section = tmp_path / "report" / "ppo_core"
+    section.mkdir(parents=True)
+    (section / "return_vs_k.png").write_bytes(b"from an older set of runs")
+    (tmp_path / "REPORT.md").write_text("<!-- table:ppo_core -->\nold\n<!-- /table -->\n")
+    assert report.main(["--results", str(tmp_path)]) == 0
+    assert sorted(p.name for p in section.iterdir()) == ["learning_curves.png"]
+    table = (tmp_path / "REPORT.md").read_text()
+    assert "old" not in table and "| `hopper_nodelay_ppo` | ppo | 2 | 3,000 | 6 ± " in table
+
+
 @pytest.mark.parametrize("source", ["tar", "dir"])
 def test_import_thins_rows_but_keeps_each_seeds_first_and_last(tmp_path, source):
     rows = [
