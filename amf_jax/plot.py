@@ -176,13 +176,17 @@ def _band_plot(plt, groups: list[dict], key: str, ylabel: str, path: Path) -> Pa
     return path
 
 
+def _learns_alpha(config: dict) -> bool:
+    return config.get("method.name") != "ppo" and config.get("method.fusion") == "alpha"
+
+
 def _k_of(config: dict) -> int | None:
     """K on Fig. 3c's axis: PPO 0, surprise its one model, AMF with learned α its K; None for
     every other run (a static fusion, another method), which is not a point of that axis."""
     name = config.get("method.name")
     if name == "ppo":
         return 0
-    if name == "surprise" or (name == "amf" and config.get("method.fusion") == "alpha"):
+    if name == "surprise" or (name == "amf" and _learns_alpha(config)):
         k = config.get("method.num_models")
         return None if k is None else int(k)
     return None
@@ -200,9 +204,9 @@ def k_axis(groups: list[dict]) -> dict[str, dict[int, np.ndarray]]:
             k = _k_of(g["config"])
             if k is not None:
                 ks.setdefault(k, []).append(g)
-        shared = {k: v for k, v in ks.items() if len(v) > 1}
         if len(ks) < 2:
             continue
+        shared = {k: v for k, v in ks.items() if len(v) > 1}
         if shared:
             k, v = min(shared.items())
             labels = ", ".join(g["label"] for g in v)
@@ -244,11 +248,7 @@ def plot(run_dirs, out_dir: str | Path) -> list[Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     groups = group_runs(run_dirs)
-    learns_alpha = [
-        g
-        for g in groups
-        if g["config"].get("method.name") != "ppo" and g["config"].get("method.fusion") == "alpha"
-    ]
+    learns_alpha = [g for g in groups if _learns_alpha(g["config"])]
     paths = [
         _band_plot(
             plt,
