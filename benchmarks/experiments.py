@@ -12,9 +12,12 @@ still going S seconds after the start (SIGTERM, so it checkpoints its last chunk
 after `--grace` seconds) and keeps what it logged; SIGINT or SIGTERM to this process does the
 same at once and starts no further runs; `--tar FILE` packs the run directories without their
 checkpoints into one file, and `--import TAR_OR_DIR --out benchmarks/results/runs` brings runs
-into the repository (thinned).
+into the repository (thinned). `--resume` continues each named run that was stopped with a
+checkpoint in `--out` (`python -m amf_jax.train resume=RUN_DIR`, its log appended to), starts
+those with none afresh, and skips those that finished.
 Each run directory gets `wall.json`: the exact command, device, start and end times, wall
-seconds, whether it finished, and how many runs shared the device.
+seconds, whether it finished, and how many runs shared the device; a resumed run's lists each
+of its segments, and its `wall_s` is their sum.
 """
 
 import argparse
@@ -102,20 +105,35 @@ def run(
     extra: list[str],
     grace: float,
     program: tuple[str, ...] = ("-m", "amf_jax.train"),
+    resume: bool = False,
 ):
     """Run the named experiments, `parallel` at a time, until done, the deadline, or SIGINT/
     SIGTERM to this process: those stop the runs as the deadline does (each checkpoints, gets
-    its wall.json) and start no more."""
+    its wall.json) and start no more. With `resume`, a run stopped with a checkpoint continues
+    from it and a finished one is skipped (`_resumable`)."""
     received: list[int] = []
     handlers = {s: signal.signal(s, lambda n, _: received.append(n)) for s in _STOP_SIGNALS}
     try:
-        _run(names, out, parallel, deadline, extra, grace, program, received)
+        _run(names, out, parallel, deadline, extra, grace, program, received, resume)
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
 
 
-def _run(names, out, parallel, deadline, extra, grace, program, received):
+def _resumable(run_dir: Path) -> tuple[str, dict]:
+    """("finished" | "resume" | "fresh", the run's wall.json or {}): a run resumes when it
+    has a checkpoint (orbax names each complete one by its step; one being written has a
+    temporary name) and its wall.json, if any (a killed orchestrator leaves none), does not
+    say it finished."""
+    wall = run_dir / "wall.json"
+    record = json.loads(wall.read_text()) if wall.exists() else {}
+    if record.get("finished"):
+        return "finished", record
+    steps = [p for p in (run_dir / "checkpoints").glob("*") if p.is_dir() and p.name.isdigit()]
+    return ("resume" if steps else "fresh"), record
+
+
+def _run(names, out, parallel, deadline, extra, grace, program, received, resume=False):
     start = time.time()
     device = _device()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -123,14 +141,25 @@ def _run(names, out, parallel, deadline, extra, grace, program, received):
         env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{0.9 / parallel:.3f}"
     queue = list(names)
     running: dict[str, tuple[subprocess.Popen, float, list[str], object]] = {}
+    earlier: dict[str, dict] = {}  # name -> wall.json of the segments before this one
     while queue or running:
         while queue and len(running) < parallel:
             name = queue.pop(0)
             run_dir = out / name
+            state, previous = _resumable(run_dir) if resume else ("fresh", {})
+            if state == "finished":
+                print(f"[{time.time() - start:6.0f} s] skip  {name}: finished", flush=True)
+                continue
             run_dir.mkdir(parents=True, exist_ok=True)
-            overrides = _merge(EXPERIMENTS[name], [f"run_dir={run_dir}", "progress=lines", *extra])
+            if state == "resume":
+                earlier[name] = previous
+                overrides = [f"resume={run_dir}", "progress=lines", *extra]
+            else:
+                overrides = _merge(
+                    EXPERIMENTS[name], [f"run_dir={run_dir}", "progress=lines", *extra]
+                )
             cmd = [sys.executable, *program, *overrides]
-            log = open(run_dir / "log.txt", "w")
+            log = open(run_dir / "log.txt", "a" if state == "resume" else "w")
             print(f"[{time.time() - start:6.0f} s] start {name}: {shlex.join(cmd)}", flush=True)
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
             running[name] = (proc, time.time(), cmd, log)
@@ -155,6 +184,8 @@ def _run(names, out, parallel, deadline, extra, grace, program, received):
                 "stopped_at_deadline": over and not received,
                 "stopped_by_signal": signal.Signals(received[0]).name if received else None,
             }
+            if name in earlier:
+                record = _with_segments(earlier.pop(name), record)
             (out / name / "wall.json").write_text(json.dumps(record, indent=2))
             print(
                 f"[{t1 - start:6.0f} s] done  {name}: rc {proc.returncode}, {t1 - t0:.0f} s",
@@ -163,6 +194,30 @@ def _run(names, out, parallel, deadline, extra, grace, program, received):
             del running[name]
         if over:
             queue.clear()
+
+
+_SEGMENT = ("command", "device", "returncode", "wall_s", "started", "parallel")
+
+
+def _with_segments(previous: dict, record: dict) -> dict:
+    """The wall.json of a resumed run: this segment's record, with `segments` listing every
+    segment (the earlier ones first; one that left no wall.json, its orchestrator killed,
+    is listed with unknown wall time), `wall_s` the sum of the known ones and `started` the
+    first one's start."""
+    if previous.get("segments"):
+        segments = previous["segments"]
+    else:
+        segments = [{k: previous.get(k) for k in _SEGMENT}]
+    segments = [*segments, {k: record[k] for k in _SEGMENT}]
+    known = [s["wall_s"] for s in segments if s["wall_s"] is not None]
+    return {
+        **record,
+        "command": segments[0]["command"] or record["command"],
+        "started": segments[0]["started"] or record["started"],
+        "wall_s": round(sum(known), 1),
+        "wall_s_complete": len(known) == len(segments),
+        "segments": segments,
+    }
 
 
 def pack(out: Path, tar_path: Path) -> None:
@@ -247,6 +302,11 @@ def main(argv=None) -> int:
         help="copy runs, thinned, into --out from a --tar file or a directory of run directories",
     )
     parser.add_argument("--thin", type=int, default=8, help="--import: keep every N-th row")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue runs in --out stopped with a checkpoint; skip finished ones",
+    )
     args = parser.parse_args(argv)
     if args.source:
         for run_dir in import_runs(Path(args.source), Path(args.out), args.thin):
@@ -265,7 +325,15 @@ def main(argv=None) -> int:
     if args.deadline_at:
         left = max(1.0, args.deadline_at - time.time())
         deadline = min(deadline, left) if deadline else left
-    run(args.names, out, max(1, args.parallel), deadline, args.override, args.grace)
+    run(
+        args.names,
+        out,
+        max(1, args.parallel),
+        deadline,
+        args.override,
+        args.grace,
+        resume=args.resume,
+    )
     if args.tar:
         pack(out, Path(args.tar))
     return 0

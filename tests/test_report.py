@@ -186,3 +186,61 @@ def test_sigterm_to_the_experiments_process_stops_its_run_and_starts_no_more(tmp
     assert wall["stopped_by_signal"] == "SIGTERM" and wall["stopped_at_deadline"] is False
     assert wall["command"].startswith(f"python {stub} preset=paper")
     assert not (out / "hopper_amf").exists()
+
+
+_STUB_SEGMENT = """
+import pathlib, sys
+args = dict(a.split("=", 1) for a in sys.argv[1:])
+run_dir = pathlib.Path(args.get("run_dir") or args["resume"])
+with open(run_dir / "calls", "a") as calls:
+    calls.write(" ".join(sys.argv[1:]) + "\\n")
+if "resume" in args:
+    sys.exit(0)
+(run_dir / "checkpoints" / "24").mkdir(parents=True)
+(run_dir / "checkpoints" / "32.orbax-checkpoint-tmp-1").mkdir()  # being written: not one
+sys.exit(143)
+"""
+
+
+def test_resume_continues_a_stopped_run_from_its_checkpoint_and_skips_a_finished_one(tmp_path):
+    stub = tmp_path / "stub.py"
+    stub.write_text(_STUB_SEGMENT)
+    out = tmp_path / "runs"
+    go = lambda resume: experiments.run(  # noqa: E731
+        ["hopper_ppo"], out, 1, 0, ["keep_checkpoints=2"], 5.0, (str(stub),), resume=resume
+    )
+    run_dir = out / "hopper_ppo"
+    go(False)
+    first = json.loads((run_dir / "wall.json").read_text())
+    assert first["returncode"] == 143 and not first["finished"] and "segments" not in first
+    go(True)
+    calls = (run_dir / "calls").read_text().splitlines()
+    assert calls[1] == f"resume={run_dir} progress=lines keep_checkpoints=2"
+    wall = json.loads((run_dir / "wall.json").read_text())
+    assert wall["finished"] and wall["returncode"] == 0
+    assert [s["returncode"] for s in wall["segments"]] == [143, 0]
+    assert wall["command"] == first["command"] and wall["started"] == first["started"]
+    assert wall["wall_s"] == round(sum(s["wall_s"] for s in wall["segments"]), 1)
+    assert wall["wall_s_complete"]
+    go(True)  # finished: not started again
+    assert len((run_dir / "calls").read_text().splitlines()) == 2
+
+
+def test_resume_starts_afresh_without_a_checkpoint_and_resumes_a_killed_orchestrators_run(
+    tmp_path,
+):
+    stub = tmp_path / "stub.py"
+    stub.write_text(_STUB_SEGMENT)
+    out = tmp_path / "runs"
+    go = lambda: experiments.run(["hopper_ppo"], out, 1, 0, [], 5.0, (str(stub),), resume=True)  # noqa: E731
+    run_dir = out / "hopper_ppo"
+    go()  # nothing there: a fresh run
+    assert (run_dir / "calls").read_text().startswith("preset=paper")
+    # Its orchestrator killed before it wrote wall.json: the checkpoint is still resumed.
+    (run_dir / "wall.json").unlink()
+    go()
+    assert (run_dir / "calls").read_text().splitlines()[1].startswith("resume=")
+    wall = json.loads((run_dir / "wall.json").read_text())
+    assert wall["finished"] and not wall["wall_s_complete"]
+    assert wall["segments"][0]["wall_s"] is None
+    assert wall["wall_s"] == wall["segments"][1]["wall_s"]
