@@ -118,12 +118,23 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
     loaded = {d.name: plot_lib.load_run(d) for d in present}
     # Runs stopped at a deadline reach fewer steps: the test compares all at the steps all reached.
     common = min((reached(rows) for _, rows in loaded.values()), default=0)
-    lines = [
-        f"| run | method | seeds | env steps | final return | return at {common:,} steps "
-        f"| p vs `{reference}` there (Welch) | episode length | extrinsic reward / step "
-        "| r_int (normalised) | α | wall | device (runs sharing it) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    # A section with no reference run (Fig. 3a's one run) has no p column.
+    header = [
+        "run",
+        "method",
+        "seeds",
+        "env steps",
+        "final return",
+        f"return at {common:,} steps",
+        *([f"p vs `{reference}` there (Welch)"] if reference else []),
+        "episode length",
+        "extrinsic reward / step",
+        "r_int (normalised)",
+        "α",
+        "wall",
+        "device (runs sharing it)",
     ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     ref = None
     if reference in loaded:
         ref = returns_at(loaded[reference][1], common)
@@ -146,7 +157,7 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
             f"{reached(rows_by_seed):,}",
             _mean_std(finals),
             _mean_std(at_common),
-            p,
+            *([p] if reference else []),
             f"{np.nanmean(_last(rows_by_seed, 'episode_length')):.0f}",
             f"{np.nanmean(_last(rows_by_seed, 'rollout/extrinsic_mean')):.2f}",
             f"{np.nanmean(_last(rows_by_seed, 'intrinsic/reward_mean')):.3f}",

@@ -61,6 +61,16 @@ def test_table_compares_at_common_steps_with_welchs_test(tmp_path):
     assert "Not run yet: `h_none`." in table
 
 
+def test_table_without_a_reference_run_has_no_p_column(tmp_path):
+    runs = tmp_path / "runs"
+    _run(runs / "h_amf", "amf", [10.0, 12.0, 15.0], 3000)
+    header, rule, row = report.section_table(["h_amf"], None, runs).splitlines()
+    assert "p vs" not in header and "None" not in header
+    cells = row.strip("| ").split(" | ")
+    assert len(cells) == header.count("|") - 1 == rule.count("|") - 1
+    assert cells[6] == "20"  # episode length (mean of 10, 20, 30) follows the returns
+
+
 def test_report_redraws_a_sections_plots_and_removes_those_its_runs_no_longer_make(tmp_path):
     _run(tmp_path / "runs" / "hopper_nodelay_ppo", "ppo", [4.0, 8.0], 3000)
     section = tmp_path / "report" / "ppo_core"

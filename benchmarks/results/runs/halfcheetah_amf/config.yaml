@@ -4,13 +4,13 @@ num_devices: 1
 total_steps: 999424
 num_envs: 16
 unroll_length: 128
-run_dir: /tmp/cpu_runs/halfcheetah_amf
+run_dir: /tmp/hc8/halfcheetah_amf
 replay_capacity: 1100000
 warmup_batches: 40
 log_every: 8
 resume: ''
-checkpoint_every: 1000
-keep_checkpoints: 3
+checkpoint_every: 3
+keep_checkpoints: 2
 progress: lines
 env:
   name: halfcheetah
