@@ -122,15 +122,15 @@ def run(
 
 def _resumable(run_dir: Path) -> tuple[str, dict]:
     """("finished" | "resume" | "fresh", the run's wall.json or {}): a run resumes when it
-    has a checkpoint (orbax names each complete one by its step; one being written has a
-    temporary name) and its wall.json, if any (a killed orchestrator leaves none), does not
-    say it finished."""
+    has a complete checkpoint, the one `amf_jax.train resume=` would restore, and its
+    wall.json, if any (a killed orchestrator leaves none), does not say it finished."""
+    from amf_jax import checkpoint  # only with --resume: jax and orbax take seconds to import
+
     wall = run_dir / "wall.json"
     record = json.loads(wall.read_text()) if wall.exists() else {}
     if record.get("finished"):
         return "finished", record
-    steps = [p for p in (run_dir / "checkpoints").glob("*") if p.is_dir() and p.name.isdigit()]
-    return ("resume" if steps else "fresh"), record
+    return ("resume" if checkpoint.latest_step(run_dir) is not None else "fresh"), record
 
 
 def _run(names, out, parallel, deadline, extra, grace, program, received, resume=False):
