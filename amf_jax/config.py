@@ -9,7 +9,7 @@ import types
 import typing
 from typing import Any
 
-from amf_jax import dynamics, envs
+from amf_jax import dynamics, envs, meta
 
 METHODS = (
     "amf",
@@ -69,6 +69,9 @@ class MethodConfig:
     fusion: str = "alpha"
     alpha_init: float = 0.0
     meta_inner: str = "adam"
+    meta_eps: float = 1e-5  # Adam's epsilon for alpha (LIRPG's meta-optimiser)
+    meta_clip: float = 0.5  # global-norm clip of the alpha gradient (LIRPG); 0 = none
+    meta_normalizer: str = "differentiate"  # eq. 16's denominator inside J: differentiate | hold
     model_target: str = "next"
     model: dynamics.DynamicsConfig = dataclasses.field(default_factory=dynamics.DynamicsConfig)
     # Baselines (amf_jax/intrinsic/, configs/method/*.yaml say which method reads what).
@@ -137,6 +140,13 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     _choice("method.meta_inner", cfg.method.meta_inner, ("adam", "sgd"))
     _choice("method.model_target", cfg.method.model_target, ("next", "delta"))
     _choice("method.model.optimizer", cfg.method.model.optimizer, ("trust_region", "adam"))
+    _choice("method.model.schedule", cfg.method.model.schedule, dynamics.SCHEDULES)
+    _choice("method.model.init", cfg.method.model.init, dynamics.INITS)
+    _choice("method.meta_normalizer", cfg.method.meta_normalizer, meta.NORMALIZERS)
+    _positive("method.meta_eps", cfg.method.meta_eps)
+    if cfg.method.meta_clip < 0:
+        raise ConfigError("method.meta_clip", f"must be >= 0, got {cfg.method.meta_clip}")
+    _positive("method.model.out_init_scale", cfg.method.model.out_init_scale)
     _choice("progress", cfg.progress, ("auto", "bar", "lines", "off"))
     for key in (
         "num_seeds",

@@ -7,20 +7,29 @@ member axis: every leaf of :class:`EnsembleParams` has a leading K axis, and the
 written for one model and batched with `vmap`.
 
 One call of :func:`update` is the whole model phase of one PPO iteration (Alg. 1 line 8):
-N' epochs over each model's own batch D'_i in minibatches, one `lax.scan`. At each step all
-models move simultaneously from the same starting point (§3.4, "simultaneous update"):
+N' epochs over each model's own batch D'_i in minibatches, one `lax.scan`. All models move
+simultaneously (§3.4, "simultaneous update"); `cfg.schedule` says from which values:
 
-* model i maximises, on its own minibatch, the mixture log-likelihood with the other models
-  and q frozen at their start-of-step values, minus c_reg·‖φi‖² (eq. 10), by a TRPO step
-  under E[KL(P_new ‖ P_old)] ≤ κ (natural gradient by conjugate gradient on Fisher-vector
-  products, scaled to the quadratic KL estimate κ, backtracking line search);
-* q is replaced by the EM update (eq. 11) on the union of the K minibatches, under the
-  start-of-step models and q.
+* ``"phase"`` (default; the authors' earlier code, ``anonym_code/ppo2_ensemble.py``): model
+  i maximises, on each of its minibatches, the mixture log-likelihood with the other models
+  and q frozen at their values from iteration l − 1 *for the whole phase*, minus
+  c_reg·‖φi‖² (eq. 10), by a TRPO step under E[KL(P_new ‖ P_old)] ≤ κ (natural gradient by
+  conjugate gradient on Fisher-vector products, scaled to the quadratic KL estimate κ,
+  backtracking line search). Then q takes EM steps (eq. 11), one per minibatch of N' epochs
+  over a fresh batch from the buffer, *under the l − 1 models*; the new φ's and q are
+  installed together at the end.
+* ``"step"`` (the first version of this trainer): the others and q are frozen only for one
+  step, and q is replaced by an EM step on the union of the K minibatches at every step,
+  under that step's models. q then collapsed to one-hot within the first phase on Hopper
+  and HalfCheetah, and the losing model decayed to N(0, I).
 
 Decisions where the paper and DESIGN.md are silent:
 
-* Weights use Glorot-uniform init (TensorFlow's dense default, as in the baselines code the
-  paper builds on), biases 0, log-std 0; each model draws its own key.
+* ``init="orthogonal"`` (default, the authors' code): hidden weights orthogonal with scale
+  √2, the output layer orthogonal with scale ``out_init_scale`` = 0.01, so every model starts
+  near N(0, I) in normalised coordinates; ``init="glorot"``: Glorot-uniform everywhere
+  (TensorFlow's dense default; this trainer's first version). Biases 0, log-std 0; each
+  model draws its own key.
 * c_reg·‖φi‖² covers every parameter of model i, the log-std included.
 * In the objective log q_i is floored at log(1e-30), so a model whose weight EM drove to an
   underflowed 0 still gets a finite gradient (q itself is not altered).
@@ -45,6 +54,8 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 _OPTIMIZERS = ("trust_region", "adam")
+SCHEDULES = ("phase", "step")
+INITS = ("orthogonal", "glorot")
 _LOG_Q_FLOOR = -69.0  # log(1e-30)
 
 
@@ -66,6 +77,9 @@ class DynamicsConfig:
     epochs: int = 4  # N'
     optimizer: str = "trust_region"  # or "adam" (an option for speed, never the default)
     adam_lr: float = 1e-3
+    schedule: str = "phase"  # "phase": others and q held at l-1 for the phase | "step"
+    init: str = "orthogonal"  # "orthogonal" (hidden sqrt(2), output out_init_scale) | "glorot"
+    out_init_scale: float = 0.01
 
 
 class EnsembleParams(NamedTuple):
@@ -108,23 +122,34 @@ def validate(cfg: DynamicsConfig) -> None:
         )
     if cfg.epochs < 1:
         raise ValueError(f"epochs must be >= 1, got {cfg.epochs}")
-    if not cfg.kappa > 0:
+    # A tracer is a value swept by amf_jax.sweep, checked concretely before it was traced.
+    if not isinstance(cfg.kappa, jax.core.Tracer) and not cfg.kappa > 0:
         raise ValueError(f"kappa must be > 0, got {cfg.kappa}")
     if cfg.optimizer not in _OPTIMIZERS:
         raise ValueError(f"optimizer must be one of {_OPTIMIZERS}, got {cfg.optimizer!r}")
+    if cfg.schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, got {cfg.schedule!r}")
+    if cfg.init not in INITS:
+        raise ValueError(f"init must be one of {INITS}, got {cfg.init!r}")
     if cfg.optimizer == "trust_region" and (cfg.cg_iters < 1 or cfg.backtrack_iters < 1):
         raise ValueError(
             f"cg_iters ({cfg.cg_iters}) and backtrack_iters ({cfg.backtrack_iters}) must be >= 1"
         )
 
 
-def _init_member(key: jax.Array, sizes: tuple[int, ...]) -> EnsembleParams:
+def _init_member(key: jax.Array, sizes: tuple[int, ...], cfg: DynamicsConfig) -> EnsembleParams:
     """One model's parameters; sizes = (in, *hidden, out)."""
-    keys = jax.random.split(key, len(sizes) - 1)
-    glorot = jax.nn.initializers.glorot_uniform()
+    n_layers = len(sizes) - 1
+    keys = jax.random.split(key, n_layers)
+    if cfg.init == "orthogonal":
+        scales = [jnp.sqrt(2.0)] * (n_layers - 1) + [cfg.out_init_scale]
+        inits = [jax.nn.initializers.orthogonal(scale) for scale in scales]
+    else:
+        inits = [jax.nn.initializers.glorot_uniform()] * n_layers
+    dtype = jnp.zeros(()).dtype  # JAX's default float (float64 under jax_enable_x64)
     mlp = tuple(
-        {"w": glorot(k, (n_in, n_out)), "b": jnp.zeros((n_out,))}
-        for k, n_in, n_out in zip(keys, sizes[:-1], sizes[1:], strict=True)
+        {"w": w_init(k, (n_in, n_out), dtype), "b": jnp.zeros((n_out,))}
+        for w_init, k, n_in, n_out in zip(inits, keys, sizes[:-1], sizes[1:], strict=True)
     )
     return EnsembleParams(mlp=mlp, log_std=jnp.zeros((sizes[-1],)))
 
@@ -144,7 +169,7 @@ def init(key: jax.Array, in_size: int, out_size: int, cfg: DynamicsConfig) -> En
     validate(cfg)
     sizes = (in_size, *cfg.hidden, out_size)
     keys = jax.random.split(key, cfg.num_models)
-    return jax.vmap(lambda k: _init_member(k, sizes))(keys)
+    return jax.vmap(lambda k: _init_member(k, sizes, cfg))(keys)
 
 
 def member(params: EnsembleParams, k) -> EnsembleParams:
@@ -360,8 +385,30 @@ def trust_region_step(
     return unravel(new_flat), info
 
 
+def _cross_log_probs(params: EnsembleParams, x: jax.Array, y: jax.Array) -> jax.Array:
+    """Every model on every model's batch. x [K, M, I], y [K, M, O] -> [K (model j), K (batch
+    i), M]."""
+    k, m = x.shape[:2]
+    return log_probs(params, x.reshape(k * m, -1), y.reshape(k * m, -1)).reshape(k, k, m)
+
+
+def _log_others(log_p: jax.Array, log_q: jax.Array) -> jax.Array:
+    """log Σ_{j≠i} q_j P_j(y_b|x_b) on model i's batch. log_p [K, K, M], log_q [K] -> [K, M]
+    (−inf when K = 1)."""
+    k = log_q.shape[0]
+    weighted = log_q[:, None, None] + log_p
+    self_term = jnp.eye(k, dtype=bool)[:, :, None]
+    return jax.nn.logsumexp(jnp.where(self_term, -jnp.inf, weighted), axis=0)
+
+
+def floored_log_q(q: jax.Array) -> jax.Array:
+    """log q, floored at log(1e-30) so an underflowed weight keeps a finite gradient. [K]."""
+    return jnp.maximum(jnp.log(q), _LOG_Q_FLOOR)
+
+
 def step_context(params: EnsembleParams, q: jax.Array, x: jax.Array, y: jax.Array) -> StepContext:
-    """Start-of-step quantities shared by the simultaneous model and EM updates.
+    """Start-of-step quantities shared by the simultaneous model and EM updates
+    (``schedule="step"``).
 
     Args:
       params: the K models at the start of the step.
@@ -372,19 +419,39 @@ def step_context(params: EnsembleParams, q: jax.Array, x: jax.Array, y: jax.Arra
       StepContext (log_others [K, M] excludes model i from row i).
     """
     k, m = x.shape[:2]
-    # Every model on every minibatch: [K (model j), K (minibatch i), M].
-    log_p = log_probs(params, x.reshape(k * m, -1), y.reshape(k * m, -1)).reshape(k, k, m)
-    log_q = jnp.maximum(jnp.log(q), _LOG_Q_FLOOR)
-    weighted = log_q[:, None, None] + log_p
-    self_term = jnp.eye(k, dtype=bool)[:, :, None]
-    log_others = jax.nn.logsumexp(jnp.where(self_term, -jnp.inf, weighted), axis=0)
+    log_p = _cross_log_probs(params, x, y)
+    log_q = floored_log_q(q)
     flat = log_p.reshape(k, k * m)
     return StepContext(
         log_q=log_q,
-        log_others=log_others,
+        log_others=_log_others(log_p, log_q),
         q_new=em_update(flat, q),
         nll=-jnp.mean(mixture_log_likelihood(flat, q)),
     )
+
+
+def em_phase(
+    params: EnsembleParams, q: jax.Array, x: jax.Array, y: jax.Array, idx: jax.Array
+) -> jax.Array:
+    """EM for the mixing weights (eq. 11) under fixed models: one step per minibatch.
+
+    q ← mean over minibatch b of the responsibilities q_i P_i / Σ_j q_j P_j, iterated over
+    the minibatches in order (the authors' code: N' epochs of L'/L'_mini minibatches).
+
+    Args:
+      params: the K models (held fixed, those of iteration l − 1 under ``schedule="phase"``).
+      q: [K] the weights to start from.
+      x: [N, I], y: [N, O] the EM batch; idx: [S, M] minibatch indices into it.
+
+    Returns:
+      [K] the new weights.
+    """
+    log_p = log_probs(params, x, y)  # [K, N], once: the models do not move
+
+    def step(q_t, i):
+        return em_update(log_p[:, i], q_t), None
+
+    return jax.lax.scan(step, q, idx)[0]
 
 
 def _minibatch_indices(key: jax.Array, cfg: DynamicsConfig) -> jax.Array:
@@ -415,6 +482,38 @@ def _adam_step(params, opt_state, x, y, ctx: StepContext, cfg: DynamicsConfig):
     return jax.vmap(one)(params, opt_state, x, y, ctx.log_q, ctx.log_others)
 
 
+def _model_steps(params, q, x, y, idx, cfg: DynamicsConfig):
+    """The scan of model steps of one phase. idx [S, K, M]. -> (params, q, infos).
+
+    ``schedule="phase"``: the others and q are those of the phase's start for every step, q is
+    returned unchanged (EM follows in :func:`update`). ``"step"``: they are the step's own,
+    and q takes the EM step of :func:`step_context` at every step.
+    """
+    use_adam = cfg.optimizer == "adam"
+    opt_state = jax.vmap(optax.adam(cfg.adam_lr).init)(params) if use_adam else ()
+    tr_step = jax.vmap(trust_region_step, in_axes=(0, 0, 0, 0, 0, None))
+    gather = jax.vmap(lambda a, i: a[i])
+    if cfg.schedule == "phase":
+        log_q0 = floored_log_q(q)
+        others0 = _log_others(_cross_log_probs(params, x, y), log_q0)  # [K, N], held
+
+    def step(carry, i):
+        p, q_t, s = carry
+        x_mb, y_mb = gather(x, i), gather(y, i)
+        if cfg.schedule == "phase":
+            ctx = StepContext(log_q0, gather(others0, i), q_t, jnp.zeros(()))
+        else:
+            ctx = step_context(p, q_t, x_mb, y_mb)
+        if use_adam:
+            p, s, info = _adam_step(p, s, x_mb, y_mb, ctx, cfg)
+        else:
+            p, info = tr_step(p, x_mb, y_mb, ctx.log_q, ctx.log_others, cfg)
+        return (p, ctx.q_new, s), info
+
+    (new_params, new_q, _), infos = jax.lax.scan(step, (params, q, opt_state), idx)
+    return new_params, new_q, infos
+
+
 def update(
     params: EnsembleParams,
     q: jax.Array,
@@ -422,23 +521,27 @@ def update(
     y: jax.Array,
     key: jax.Array,
     cfg: DynamicsConfig,
+    em_batch: tuple[jax.Array, jax.Array] | None = None,
 ) -> tuple[EnsembleParams, jax.Array, dict[str, jax.Array]]:
     """The model phase of one PPO iteration (Alg. 1 line 8; eq. 10–11).
 
     `cfg.epochs` epochs over each model's own batch, reshuffled per model and epoch, in
-    minibatches of `cfg.minibatch_size`: one `lax.scan` of epochs·N/M steps. At each step every
-    model takes a trust-region step (or an Adam step) on its own minibatch with the others and
-    q frozen at their start-of-step values, and q takes the EM step (eq. 11) on the union of
-    the K minibatches under the same start-of-step models and q. Pure; jit at the call site
-    with `cfg` static; vmappable over seeds.
+    minibatches of `cfg.minibatch_size`: one `lax.scan` of epochs·N/M steps, every model a
+    trust-region step (or an Adam step) per step on its own minibatch. ``cfg.schedule``
+    (module docstring) says against which values of the other models and q: ``"phase"``
+    holds them at the phase's start, then runs :func:`em_phase` on `em_batch` under the
+    start models and installs models and q together; ``"step"`` moves q by EM at every step.
+    Pure; jit at the call site with `cfg` static; vmappable over seeds.
 
     Args:
-      params: the K models at the start of the phase.
+      params: the K models at the start of the phase (those of iteration l − 1).
       q: [K] mixing weights (on the simplex).
       x: [K, N, I] model i's batch D'_i of normalised inputs in row i (N = cfg.batch_size).
       y: [K, N, O] the matching targets.
       key: PRNG key for the shuffles.
       cfg: the configuration (validated here).
+      em_batch: (x [N, I], y [N, O]), the fresh batch of the EM step; required by
+        ``schedule="phase"``, unused by ``"step"``.
 
     Returns:
       (params, q, metrics). metrics is a flat dict: "model/kl" (mean over models of
@@ -446,31 +549,25 @@ def update(
       "model/step_kl" (mean minibatch KL of accepted steps) and "model/step_kl_max",
       "model/improvement" (mean objective gain per step), "model/nll_start" and "model/nll"
       (mean negative mixture log-likelihood on the union of the K batches before and after
-      the phase), and "model/q" [K]. All scalars except "model/q".
+      the phase), "model/q" [K] and "model/param_norm_sq" [K] (‖φ_j‖² after the phase, every
+      leaf, as in eq. 10's L_reg). All scalars except the [K] ones.
     """
     validate(cfg)
     if x.shape[:2] != (cfg.num_models, cfg.batch_size):
         raise ValueError(
             f"x must be [K={cfg.num_models}, N={cfg.batch_size}, I], got shape {x.shape}"
         )
+    if cfg.schedule == "phase" and em_batch is None:
+        raise ValueError('schedule="phase" needs em_batch, the fresh batch of the EM step')
     k = cfg.num_models
-    use_adam = cfg.optimizer == "adam"
-    opt_state = jax.vmap(optax.adam(cfg.adam_lr).init)(params) if use_adam else ()
-    tr_step = jax.vmap(trust_region_step, in_axes=(0, 0, 0, 0, 0, None))
-
-    def step(carry, idx):
-        p, q_t, s = carry
-        x_mb = jax.vmap(lambda a, i: a[i])(x, idx)
-        y_mb = jax.vmap(lambda a, i: a[i])(y, idx)
-        ctx = step_context(p, q_t, x_mb, y_mb)
-        if use_adam:
-            p, s, info = _adam_step(p, s, x_mb, y_mb, ctx, cfg)
-        else:
-            p, info = tr_step(p, x_mb, y_mb, ctx.log_q, ctx.log_others, cfg)
-        return (p, ctx.q_new, s), info
-
+    # The EM shuffle's key is folded off `key`, which keeps the model shuffles (and so
+    # ``schedule="step"``) the same as in the first version of this trainer.
+    key_em = jax.random.fold_in(key, 1)
     idx = _minibatch_indices(key, cfg)
-    (new_params, new_q, _), infos = jax.lax.scan(step, (params, q, opt_state), idx)
+    new_params, new_q, infos = _model_steps(params, q, x, y, idx, cfg)
+    if cfg.schedule == "phase":
+        em_idx = _minibatch_indices(key_em, dataclasses.replace(cfg, num_models=1))[:, 0]
+        new_q = em_phase(params, q, em_batch[0], em_batch[1], em_idx)
 
     flat_x = x.reshape(k * cfg.batch_size, -1)
     flat_y = y.reshape(k * cfg.batch_size, -1)
@@ -488,5 +585,6 @@ def update(
         "model/nll_start": nll_start,
         "model/nll": nll,
         "model/q": new_q,
+        "model/param_norm_sq": jax.vmap(l2_norm_sq)(new_params),
     }
     return new_params, new_q, metrics

@@ -2,8 +2,9 @@
 
 θ̃(α) is one inner policy step on the PPO loss of the total reward r_ext + β·r_int(α); the
 meta-objective J(α) is the PPO clipped surrogate of the *extrinsic* advantage at θ̃(α). The
-gradient flows from α through the fusion, the normalisation (eq. 16), the total reward and
-GAE into θ̃; `jax.grad(meta_objective)` is the meta-gradient ∇_α η(π_θ̃) of eq. 8.
+gradient flows from α through the fusion, the normalisation (eq. 16; through its denominator
+too unless `MetaSpec.normalizer="hold"`), the total reward and GAE into θ̃;
+`jax.grad(meta_objective)` is the meta-gradient ∇_α η(π_θ̃) of eq. 8.
 """
 
 import dataclasses
@@ -60,6 +61,9 @@ class MetaSpec:
     "Module 0"/"Module 0.01"); normalize=False skips eq. 16 (the module's r_η ∈ [−1, 1]).
     inner = "adam" simulates one step of the policy's own optimiser (clipping, Adam moments,
     current learning rate), as LIRPG does; "sgd" takes θ − inner_lr·∇θ.
+    normalizer = "differentiate": the gradient flows through eq. 16's denominator
+    max(|mean f|, 1); "hold": that denominator is a constant (stop-gradient), so while
+    |mean f| > 1 the meta-gradient still sees the bonus's level, not only its shape.
     """
 
     policy_apply: Callable
@@ -74,17 +78,29 @@ class MetaSpec:
     ent_coef: float = 0.0
     inner: str = "adam"
     inner_lr: float = 3e-4
+    normalizer: str = "differentiate"
 
 
-def normalize_intrinsic(f: jax.Array) -> jax.Array:
-    """Eq. 16: r_int = f / max(|mean over the batch of f|, 1). [T, E] -> [T, E]."""
-    return f / jnp.maximum(jnp.abs(jnp.mean(f)), 1.0)
+NORMALIZERS = ("differentiate", "hold")
+
+
+def normalize_intrinsic(f: jax.Array, hold: bool = False) -> jax.Array:
+    """Eq. 16: r_int = f / max(|mean over the batch of f|, 1). [T, E] -> [T, E].
+
+    hold: no gradient through the denominator (its value is unchanged).
+    """
+    denominator = jnp.maximum(jnp.abs(jnp.mean(f)), 1.0)
+    return f / (jax.lax.stop_gradient(denominator) if hold else denominator)
 
 
 def intrinsic_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
     """Normalised (eq. 16, if spec.normalize) fused intrinsic reward r_int(α), [T, E]."""
     f = spec.fuse(meta_params, batch.intrinsic_input)
-    return normalize_intrinsic(f) if spec.normalize else f
+    if not spec.normalize:
+        return f
+    if spec.normalizer not in NORMALIZERS:
+        raise ValueError(f"normalizer must be one of {NORMALIZERS}, got {spec.normalizer!r}")
+    return normalize_intrinsic(f, hold=spec.normalizer == "hold")
 
 
 def total_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
@@ -153,9 +169,16 @@ def meta_objective(
     return ppo.clipped_surrogate(new_log_prob, log_prob, ext_adv, spec.clip)
 
 
-def make_meta_optimizer(lr: float, total_updates: int) -> optax.GradientTransformation:
-    """Adam on the meta-parameters, lr decaying linearly to 0 over the run (App. D)."""
-    return optax.adam(optax.linear_schedule(lr, 0.0, max(int(total_updates), 1)))
+def make_meta_optimizer(
+    lr: float, total_updates: int, eps: float = 1e-5, clip: float = 0.5
+) -> optax.GradientTransformation:
+    """Adam on the meta-parameters, lr decaying linearly to 0 over the run (App. D), after a
+    global-norm clip of the gradient; ε = 1e-5 and clip 0.5 are LIRPG's meta-optimiser (the
+    machinery the paper reuses). |∇_α J| is 1e-6 … 1e-12 here, so with optax's default
+    ε = 1e-8 Adam would turn noise into steps of the full learning rate. clip <= 0: no clip.
+    """
+    adam = optax.adam(optax.linear_schedule(lr, 0.0, max(int(total_updates), 1)), eps=eps)
+    return optax.chain(optax.clip_by_global_norm(clip), adam) if clip > 0 else adam
 
 
 def meta_step(

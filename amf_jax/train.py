@@ -130,7 +130,7 @@ class Interrupted(RuntimeError):
 
 
 # Metrics that are NaN by design: the episode statistics before the first episode ends.
-NAN_ALLOWED = ("episode_return", "episode_length")
+NAN_ALLOWED = ("episode_return", "episode_length", "episode_time_limit")
 # Test hook: after the chunk ending at this iteration is checkpointed, the host overwrites the
 # policy parameters with NaN, so the next chunk's losses turn non-finite inside the program.
 POISON_ENV = "AMF_JAX_TEST_POISON_AFTER"

@@ -33,10 +33,12 @@ class Learner(NamedTuple):
 
 
 class EpisodeStats(NamedTuple):
-    """Ring of the last EPISODE_WINDOW undelayed episode returns and lengths; count: all seen."""
+    """Ring of the last EPISODE_WINDOW undelayed episode returns and lengths, and whether each
+    reached the time limit (1.0) or terminated (0.0); count: all seen."""
 
     returns: jax.Array
     lengths: jax.Array
+    time_limit: jax.Array
     count: jax.Array
 
 
@@ -81,6 +83,7 @@ class Trajectory(NamedTuple):
     episode_return: jax.Array
     episode_length: jax.Array
     done: jax.Array
+    forward_velocity: jax.Array  # the env's own x_velocity metric (0 where it has none)
 
 
 class Phases(NamedTuple):
@@ -116,6 +119,7 @@ def _push_episodes(stats: EpisodeStats, traj: Trajectory) -> EpisodeStats:
     return EpisodeStats(
         returns=stats.returns.at[idx].set(traj.episode_return.reshape(-1), mode="drop"),
         lengths=stats.lengths.at[idx].set(traj.episode_length.reshape(-1), mode="drop"),
+        time_limit=stats.time_limit.at[idx].set(traj.truncation.reshape(-1), mode="drop"),
         count=stats.count + jnp.sum(done).astype(jnp.int32),
     )
 
@@ -127,7 +131,19 @@ def _episode_metrics(stats: EpisodeStats) -> dict:
     return {
         "episode_return": mean(stats.returns),
         "episode_length": mean(stats.lengths),
+        "episode_time_limit": mean(stats.time_limit),
         "episodes": stats.count.astype(jnp.float32),
+    }
+
+
+def _behaviour_metrics(traj: Trajectory) -> dict:
+    """What the policy does, so a hopper standing still to the time limit (≈ 1 reward per
+    step, return ≈ 1,000) is told apart from one that falls or hops: mean extrinsic reward
+    and forward velocity per step of the rollout (with `episode_time_limit`, the fraction of
+    the last 100 episodes that reached the time limit)."""
+    return {
+        "rollout/extrinsic_mean": jnp.mean(traj.extrinsic),
+        "rollout/forward_velocity": jnp.mean(traj.forward_velocity),
     }
 
 
@@ -146,9 +162,13 @@ def make_env(env_cfg: config_lib.EnvConfig):
     )
 
 
-def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
-    """Wire a validated config into pure trainer functions (vmappable over seeds)."""
-    cfg = config_lib.validate(cfg)
+def make_trainer(cfg: config_lib.TrainConfig, validated: bool = False) -> Trainer:
+    """Wire a validated config into pure trainer functions (vmappable over seeds).
+
+    validated=True skips `config.validate`: amf_jax.sweep validates each variant's concrete
+    config, then builds the trainer inside the program from a config whose swept floats are
+    tracers, which a Python comparison cannot test."""
+    cfg = cfg if validated else config_lib.validate(cfg)
     env = make_env(cfg.env)
     obs_size, act_size = env.observation_size, env.action_size
     pcfg = cfg.ppo
@@ -164,7 +184,9 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
     value_tx = ppo.make_optimizer(pcfg.policy_lr, pcfg.max_grad_norm, total_updates)
     ext_value_tx = ppo.make_optimizer(pcfg.ext_value_lr, pcfg.max_grad_norm, total_updates)
     meta_lr = cfg.env.alpha_lr if cfg.method.meta_lr is None else cfg.method.meta_lr
-    meta_tx = meta.make_meta_optimizer(meta_lr, total_updates)
+    meta_tx = meta.make_meta_optimizer(
+        meta_lr, total_updates, cfg.method.meta_eps, cfg.method.meta_clip
+    )
     module = intrinsic.make(cfg, obs_size, act_size)
     beta = cfg.env.beta if cfg.method.name != "ppo" else 0.0
     spec = meta.MetaSpec(
@@ -180,6 +202,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
         ent_coef=pcfg.ent_coef,
         inner=cfg.method.meta_inner,
         inner_lr=pcfg.policy_lr,
+        normalizer=cfg.method.meta_normalizer,
     )
     vmapped_gae = jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)
 
@@ -201,9 +224,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
             discounted_return=jnp.zeros((cfg.num_envs,)),
             replay=replay.init(cfg.replay_capacity, obs_size, act_size),
             env_state=env_state,
-            episodes=EpisodeStats(
-                jnp.zeros(EPISODE_WINDOW), jnp.zeros(EPISODE_WINDOW), jnp.zeros((), jnp.int32)
-            ),
+            episodes=EpisodeStats(*(jnp.zeros(EPISODE_WINDOW),) * 3, jnp.zeros((), jnp.int32)),
             key=key,
             iteration=jnp.zeros((), jnp.int32),
             env_steps=jnp.zeros((), jnp.int32),
@@ -240,6 +261,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
                 episode_return=nxt.info["episode/return"],
                 episode_length=nxt.info["episode/length"],
                 done=nxt.done,
+                forward_velocity=nxt.metrics.get("x_velocity", jnp.zeros_like(nxt.reward)),
             )
             return nxt, traj
 
@@ -354,7 +376,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
         mb, ve = make_batch(state, traj)
         alpha0 = module.meta_params(state.intrinsic)
         f = spec.fuse(alpha0, mb.intrinsic_input)
-        r_int = meta.normalize_intrinsic(f) if spec.normalize else f
+        r_int = meta.intrinsic_reward(alpha0, mb, spec)
         adv = meta.total_advantage(alpha0, mb, spec)
         v_target = adv + mb.value
         ext_target = mb.ext_advantage + ve
@@ -382,6 +404,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
                 "intrinsic/reward_std": jnp.std(r_int),
                 "ppo/total_reward_mean": jnp.mean(spec.ext_coef * mb.reward + beta * r_int),
                 **module.metrics(state.intrinsic, mb.intrinsic_input),
+                **module.diagnostics(state.intrinsic, traj, state.obs_stats),
             }
         )
         return state, metrics
@@ -420,7 +443,7 @@ def make_trainer(cfg: config_lib.TrainConfig) -> Trainer:
             "env_steps": state.env_steps,
             "iteration": state.iteration,
             "warmup": warm.astype(jnp.float32),
-            "rollout/extrinsic_mean": jnp.mean(traj.extrinsic),
+            **_behaviour_metrics(traj),
         }
         return state, metrics
 

@@ -14,6 +14,8 @@ which `make` turns into an :class:`IntrinsicModule`:
 - `meta_params(state)` / `with_meta_params(state, p)`: the meta-learned parameters (α, the
   fusion network ξ, the module's η: any pytree; a placeholder where nothing is learned).
 - `metrics(state, inputs) -> dict` (optional): flat dict of scalar (or [K]) arrays.
+- `diagnostics(state, traj, obs_stats) -> dict` (optional, default none): metrics that need
+  the rollout itself (AMF's decomposition of r^j into its ensemble and progress parts).
 - `learns_meta`: whether the trainer takes meta-steps on `meta_params`.
 - `normalize` (optional, default True): whether eq. 16 applies (False for the LIRPG module,
   whose r_η is already in [−1, 1], App. D).
@@ -48,6 +50,7 @@ class IntrinsicModule(NamedTuple):
     meta_params: Callable
     with_meta_params: Callable
     metrics: Callable
+    diagnostics: Callable
     learns_meta: bool
     normalize: bool
 
@@ -82,6 +85,6 @@ def make(cfg, obs_size: int, action_size: int) -> IntrinsicModule:
         raise ValueError(
             f"unknown method {cfg.method.name!r}; allowed: {', '.join(REGISTRY)}"
         ) from None
-    fields = {"metrics": input_metrics, "normalize": True}
+    fields = {"metrics": input_metrics, "diagnostics": lambda *_: {}, "normalize": True}
     fields.update(factory(cfg, obs_size, action_size))
     return IntrinsicModule(**fields)

@@ -29,12 +29,13 @@ class AMFState(NamedTuple):
 
 
 class KLDEnsemble(NamedTuple):
-    """init(key) -> (models, q); update and reward_input act on any state with the fields
-    models, prev_models and q (AMFState, amf_nn's state)."""
+    """init(key) -> (models, q); update, reward_input and diagnostics act on any state with
+    the fields models, prev_models and q (AMFState, amf_nn's state)."""
 
     init: Callable
     update: Callable
     reward_input: Callable
+    diagnostics: Callable
 
 
 def model_io(obs, action, next_obs, stats: running_stats.RunningStats, target: str):
@@ -62,27 +63,57 @@ def kld_ensemble(cfg, obs_size: int, action_size: int, k: int) -> KLDEnsemble:
     target = cfg.method.model_target
 
     def init(key):
-        return dynamics.init(key, obs_size + action_size, obs_size, mcfg), jnp.full(
-            (k,), 1.0 / k, jnp.float32
-        )
+        # q in JAX's default float, so the state keeps its dtypes under jax_enable_x64.
+        return dynamics.init(key, obs_size + action_size, obs_size, mcfg), jnp.full((k,), 1.0 / k)
 
     def update(state, replay_state, obs_stats, key):
         key_sample, key_fit = jax.random.split(key)
         keys = jax.random.split(key_sample, k)
         batch = jax.vmap(lambda kk: replay.sample(replay_state, kk, mcfg.batch_size))(keys)
         x, y = model_io(batch.obs, batch.action, batch.next_obs, obs_stats, target)
-        models, q, metrics = dynamics.update(state.models, state.q, x, y, key_fit, mcfg)
+        em_batch = None
+        if mcfg.schedule == "phase":
+            # A fresh batch of its own for EM (the authors' code); the key is folded off so
+            # the models' batches are those of schedule="step".
+            fresh = replay.sample(replay_state, jax.random.fold_in(key_sample, k), mcfg.batch_size)
+            em_batch = model_io(fresh.obs, fresh.action, fresh.next_obs, obs_stats, target)
+        models, q, metrics = dynamics.update(
+            state.models, state.q, x, y, key_fit, mcfg, em_batch=em_batch
+        )
         return state._replace(models=models, prev_models=state.models, q=q), metrics
 
-    def reward_input(state, traj, obs_stats):
+    def log_likelihoods(state, traj, obs_stats):
+        """log P_φj^(l) [K, B], log P_K^(l) [B] and log P_φj^(l−1) [K, B] on the rollout."""
         x, y = traj_io(traj, obs_stats, target)
         log_p = dynamics.log_probs(state.models, x, y)
         mixture = dynamics.mixture_log_likelihood(log_p, state.q)
-        log_p_prev = dynamics.log_probs(state.prev_models, x, y)
+        return log_p, mixture, dynamics.log_probs(state.prev_models, x, y)
+
+    def reward_input(state, traj, obs_stats):
+        _, mixture, log_p_prev = log_likelihoods(state, traj, obs_stats)
         r_j = mixture[None] - log_p_prev
         return jax.lax.stop_gradient(r_j.reshape((k,) + traj.reward.shape))
 
-    return KLDEnsemble(init, update, reward_input)
+    def diagnostics(state, traj, obs_stats):
+        """What drives the bonus: r^j (eq. 15) = [log q_j − log γ_j] + [log P_φj^(l) −
+        log P_φj^(l−1)], γ_j = q_j P_φj^(l) / P_K^(l) the responsibility of model j; the
+        first part says how much of the batch model j loses to the mixture, the second its
+        learning progress. Batch means, [K] each, and the fraction of steps on which r^j is
+        the largest of the K."""
+        log_p, mixture, log_p_prev = log_likelihoods(state, traj, obs_stats)
+        ensemble_term = mixture[None] - log_p  # = log q_j − log γ_j
+        progress = log_p - log_p_prev
+        r_j = mixture[None] - log_p_prev
+        largest = jax.nn.one_hot(jnp.argmax(r_j, axis=0), k, axis=0)
+        return jax.lax.stop_gradient(
+            {
+                "intrinsic/ensemble_term": jnp.mean(ensemble_term, axis=1),
+                "intrinsic/progress": jnp.mean(progress, axis=1),
+                "intrinsic/largest_fraction": jnp.mean(largest, axis=1),
+            }
+        )
+
+    return KLDEnsemble(init, update, reward_input, diagnostics)
 
 
 def make(cfg, obs_size: int, action_size: int) -> dict:
@@ -92,7 +123,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
 
     def init(key):
         models, q = ensemble.init(key)
-        return AMFState(models, models, q, jnp.asarray(cfg.method.alpha_init, jnp.float32))
+        return AMFState(models, models, q, jnp.asarray(cfg.method.alpha_init, q.dtype))
 
     def fuse(alpha, inputs):
         if fuse_name in ("alpha", "fixed"):
@@ -110,6 +141,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         init=init,
         update=ensemble.update,
         reward_input=ensemble.reward_input,
+        diagnostics=ensemble.diagnostics,
         fuse=fuse,
         meta_params=lambda state: state.alpha,
         with_meta_params=lambda state, p: state._replace(alpha=p),

@@ -58,6 +58,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         init=init,
         update=ensemble.update,
         reward_input=ensemble.reward_input,
+        diagnostics=ensemble.diagnostics,
         fuse=lambda net, inputs: fusion_net(net, inputs, activation),
         meta_params=lambda state: state.net,
         with_meta_params=lambda state, p: state._replace(net=p),

@@ -6,6 +6,9 @@ num_models: 2                # K (Fig. 3c-d: 2 or 3 suit all six environments)
 fusion: alpha                # alpha (meta-learned) | fixed (alpha held at alpha_init) | min | mean | max
 alpha_init: 0.0
 meta_inner: adam             # inner step of the meta-objective: adam (LIRPG) | sgd
+meta_eps: 1.0e-5             # alpha's Adam epsilon (LIRPG's meta-optimiser; optax's default 1e-8)
+meta_clip: 0.5               # global-norm clip of alpha's gradient (LIRPG); 0 = none
+meta_normalizer: differentiate  # eq. 16's denominator inside J: differentiate | hold (stop-gradient)
 model_target: next           # model target: next (normalised s') | delta (normalised s' - s)
 model:                       # eq. 10 and App. D
   hidden: [64, 64]
@@ -21,6 +24,10 @@ model:                       # eq. 10 and App. D
   epochs: 4                  # N'
   optimizer: trust_region    # trust_region | adam
   adam_lr: 0.001
+  schedule: phase            # phase: others and q held at l-1 for the phase, then EM with the
+                             # l-1 models (the authors' code) | step: EM at every step (old)
+  init: orthogonal           # orthogonal (hidden sqrt 2, output out_init_scale) | glorot (old)
+  out_init_scale: 0.01       # output layer scale: every model starts near N(0, I)
 # Fields the other methods read (they all start from this file; amf ignores them).
 meta_lr: null                # meta-parameter Adam lr; null -> env.alpha_lr (App. D's delta_alpha)
 ext_coef: 1.0                # r_total = ext_coef * r_ext + env.beta * r_int (module: 0 / 0.01)
