@@ -103,6 +103,7 @@ class TrainConfig:
     # so a resume may change them (HOST_KEYS).
     resume: str = ""  # a run directory to continue from its latest checkpoint
     checkpoint_every: int = 1  # chunks between checkpoints (one is also written at the end)
+    checkpoint_minutes: float = 5.0  # and wall-clock minutes between them (train.py)
     keep_checkpoints: int = 3
     progress: str = "auto"  # auto (bar on a terminal, else lines) | bar | lines | off
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
@@ -119,7 +120,14 @@ class TrainConfig:
         return -(-self.total_steps // self.batch_size)
 
 
-HOST_KEYS = ("run_dir", "resume", "checkpoint_every", "keep_checkpoints", "progress")
+HOST_KEYS = (
+    "run_dir",
+    "resume",
+    "checkpoint_every",
+    "checkpoint_minutes",
+    "keep_checkpoints",
+    "progress",
+)
 
 
 def _positive(key: str, value: Any) -> None:
