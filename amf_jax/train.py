@@ -454,6 +454,10 @@ def _poison(state):
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    from amf_jax import sweep  # `-m`/`--multirun`, or resume= of a sweep: amf_jax/sweep.py
+
+    if sweep.wants(argv):
+        return sweep.main(argv)
     try:
         cfg = check_resume(load_config(argv))
     except config_lib.ConfigError as err:

@@ -1,0 +1,613 @@
+"""Sweeps, Hydra's multirun syntax: `python -m amf_jax.train -m env.beta=0.02,0.002 num_seeds=10`.
+
+Every `key=a,b,c` of a `-m` / `--multirun` command line is one axis of a grid; the grid is the
+product of the axes, in the order given. Two kinds of axes:
+
+* **Variants** (the keys of `SWEEPABLE`): floats that enter the computation only as numbers
+  (β, the learning rates, α₀, κ, c_reg, ...). All variants of one program are lanes beside the
+  seeds in **one compiled program**: the state gets a leading variant axis before the seed
+  axis ([V, S, ...], [V, ...] for one seed), and the trainer is built inside the program from
+  the variant's config with the swept floats replaced by traced values (`substitute`), under
+  `jax.vmap` over variants and seeds. Each variant's concrete config is validated first.
+* **Programs** (every other key of the schema, and the groups env, method and preset): keys
+  that change shapes or code (env, method, K, fusion, sizes, presets, and floats that a
+  component reads as a Python number, e.g. `method.h`, `method.meta_clip`) expand into
+  separate programs, run one after another, each with all the variants.
+
+Not sweepable at all: `seed` (the seeds are the lanes of `num_seeds`) and the host-loop keys
+(config.HOST_KEYS: run_dir, resume, progress, ...). A bad sweep (an unknown key, a list for
+one of those, an empty list or an empty item in a list, a list whose values do not share one
+program, e.g. `method.meta_lr=null,0.01`) raises ConfigError naming the key, which the CLI
+prints as one line with exit code 2.
+
+Layout: `RUN_DIR/<i>/` for variant i (numbered over programs, then variants, as the grid
+reads): `config.yaml` (that variant's values, `run_dir: RUN_DIR/<i>`), `run_info.json`,
+`metrics.jsonl` (one row per iteration and seed), `tb/seed_<s>/` and `checkpoints/` with the
+state of that variant alone ([S, ...]), exactly as a run of `num_seeds=S` writes them; so
+`plot`, `render`, `report.py` and `resume=RUN_DIR/<i>` (a plain run from then on) work on it
+unchanged. `RUN_DIR/sweep.json` lists the programs and variants with their overrides and
+status. RUN_DIR is `run_dir=` if given, else `runs/sweep_<date>_<time>` (the per-run default
+`runs/${env.name}_...` would differ between programs). `resume=RUN_DIR` (with `-m` or
+without) continues every unfinished program of the sweep from the variants' latest
+checkpoints; only host-loop keys may be given beside it.
+
+Variant i, seed s is the run of that variant's values with `seed=s` alone: the same PRNG key
+and the same program up to the batching, so the same metrics up to float rounding
+(tests/test_sweep.py). A variant whose metrics or state turn NaN/Inf stops being logged and
+checkpointed (its last good checkpoint stays, sweep.json says where it stopped), the other
+variants go on, and the sweep exits with code 3 at the end; a resume leaves it out.
+"""
+
+import dataclasses
+import datetime
+import itertools
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
+
+from amf_jax import checkpoint, parallel
+from amf_jax import config as config_lib
+from amf_jax import logging as log_lib
+from amf_jax import train as train_lib
+from amf_jax import trainer as trainer_lib
+
+MULTIRUN_FLAGS = ("-m", "--multirun")
+SWEEP_FILE = "sweep.json"
+
+# Floats that only enter the computation as numbers (traced through optax schedules, the
+# losses, the trust region and the initialisers): one program for all their variants.
+# tests/test_sweep.py traces an iteration with every one of them swept. Others floats are
+# read as Python numbers somewhere (`method.h`: float() in intrinsic/icm.py; `method.meta_clip`:
+# 0 switches the clip off) and expand into separate programs.
+SWEEPABLE = (
+    "env.beta",
+    "env.alpha_lr",
+    "ppo.gamma",
+    "ppo.gae_lambda",
+    "ppo.clip",
+    "ppo.value_coef",
+    "ppo.ent_coef",
+    "ppo.policy_lr",
+    "ppo.ext_value_lr",
+    "ppo.max_grad_norm",
+    "method.alpha_init",
+    "method.meta_lr",
+    "method.meta_eps",
+    "method.ext_coef",
+    "method.forward_weight",
+    "method.model.kappa",
+    "method.model.c_reg",
+    "method.model.cg_damping",
+    "method.model.adam_lr",
+    "method.model.out_init_scale",
+)
+NOT_SWEEPABLE = ("seed", *config_lib.HOST_KEYS)
+
+
+def wants(argv: list[str]) -> bool:
+    """Whether a command line is a sweep: `-m`/`--multirun`, or `resume=` of a sweep's folder."""
+    if any(a in MULTIRUN_FLAGS for a in argv):
+        return True
+    resume = [a.partition("=")[2] for a in argv if a.startswith("resume=")]
+    return bool(resume and resume[-1] and (Path(resume[-1]) / SWEEP_FILE).exists())
+
+
+def split_values(value: str) -> list[str]:
+    """Hydra's comma list, `a,b,c`, split at the commas outside brackets and quotes."""
+    out, depth, quote, cur = [], 0, "", ""
+    for ch in value:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "[{(":
+            depth += 1
+        elif ch in "]})":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            out.append(cur)
+            cur = ""
+            continue
+        cur += ch
+    return [*out, cur]
+
+
+class Grid(NamedTuple):
+    """A parsed sweep: `fixed` overrides, and the program and variant axes (key -> values)."""
+
+    fixed: list[str]
+    programs: dict[str, list[str]]
+    variants: dict[str, list[str]]
+
+
+def parse(argv: list[str]) -> Grid:
+    """Sort a `-m` command line's overrides into fixed ones and the two kinds of axes."""
+    fixed, programs, variants = [], {}, {}
+    for item in argv:
+        if item in MULTIRUN_FLAGS:
+            continue
+        key, sep, value = item.partition("=")
+        name = key.lstrip("+")
+        values = split_values(value) if sep else [value]
+        if name in variants or name in programs:
+            raise config_lib.ConfigError(name, "given twice in the sweep")
+        if sep and name in SWEEPABLE and value.strip() == "":
+            raise config_lib.ConfigError(name, "empty sweep list")
+        if len(values) == 1:
+            fixed.append(item)
+            continue
+        if any(v.strip() == "" for v in values):
+            raise config_lib.ConfigError(name, f"empty item in the sweep list {value!r}")
+        if name in NOT_SWEEPABLE:
+            hint = "use num_seeds=N for seeds side by side" if name == "seed" else "host-loop key"
+            raise config_lib.ConfigError(name, f"cannot be swept ({hint}); give one value")
+        (variants if name in SWEEPABLE else programs)[key] = values
+    return Grid(fixed, programs, variants)
+
+
+def _grid(axes: dict[str, list[str]]) -> list[dict[str, str]]:
+    return [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
+
+
+def _get(cfg, key: str):
+    for part in key.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def substitute(cfg, values: dict):
+    """`cfg` with the dotted keys of `values` replaced (nested `dataclasses.replace`); the
+    values may be tracers. Raises nothing: the keys come from SWEEPABLE."""
+    nested: dict = {}
+    for key, value in values.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            nested[head] = value
+    return dataclasses.replace(
+        cfg,
+        **{
+            k: substitute(getattr(cfg, k), v) if isinstance(v, dict) else v
+            for k, v in nested.items()
+        },
+    )
+
+
+def _without(d: dict, keys) -> dict:
+    flat = _flatten(d)
+    return {k: v for k, v in flat.items() if k not in keys}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_program(cfgs: list, swept: list[str]) -> None:
+    """The variants of one program may differ only in swept keys, each a number in all."""
+    for key in swept:
+        if not all(isinstance(_get(c, key), float) for c in cfgs):
+            got = sorted({repr(_get(c, key)) for c in cfgs})
+            raise config_lib.ConfigError(
+                key, f"the variants of one program need a number in every variant, got {got}"
+            )
+    ignore = {*swept, "run_dir", "resume"}
+    first = _without(config_lib.to_dict(cfgs[0]), ignore)
+    for cfg in cfgs[1:]:
+        other = _without(config_lib.to_dict(cfg), ignore)
+        diff = [k for k in first if first[k] != other.get(k)]
+        if diff:
+            raise config_lib.ConfigError(
+                diff[0], "differs between variants of one program: sweep it as a program key"
+            )
+
+
+class Plan(NamedTuple):
+    run_dir: Path
+    programs: list[dict]  # {"keys": {k: v}, "variants": [i, ...]}
+    variants: list[dict]  # {"index", "dir", "program", "overrides", "values", "status"}
+    configs: list  # TrainConfig of every variant, by index
+
+
+def plan(argv: list[str]) -> Plan:
+    """Compose and validate every variant's config (ConfigError on a bad sweep)."""
+    grid = parse(argv)
+    fixed = [a for a in grid.fixed if not a.startswith("run_dir=")]
+    given = [a.partition("=")[2] for a in grid.fixed if a.startswith("run_dir=")]
+    stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
+    run_dir = Path(given[-1] if given else f"runs/sweep_{stamp}")
+    swept = list(grid.variants)
+    programs, variants, configs = [], [], []
+    for p, prog in enumerate(_grid(grid.programs)):
+        members = []
+        for var in _grid(grid.variants):
+            i = len(variants)
+            overrides = {**prog, **var}
+            items = [
+                *fixed,
+                *(f"{k}={v}" for k, v in overrides.items()),
+                f"run_dir={run_dir / str(i)}",
+            ]
+            cfg = train_lib.load_config(items)
+            members.append(cfg)
+            variants.append(
+                {
+                    "index": i,
+                    "dir": str(i),
+                    "program": p,
+                    "overrides": overrides,
+                    "values": {k: _get(cfg, k.lstrip("+")) for k in swept},
+                    "status": "pending",
+                }
+            )
+        check_program(members, [k.lstrip("+") for k in swept])
+        configs += members
+        programs.append({"keys": prog, "variants": [v["index"] for v in variants[-len(members) :]]})
+    return Plan(run_dir, programs, variants, configs)
+
+
+def _write_sweep(run_dir: Path, argv: list[str], plan_: Plan) -> None:
+    record = {
+        "argv": [a for a in argv if a not in MULTIRUN_FLAGS],
+        "swept": sorted({k for v in plan_.variants for k in v["values"]}),
+        "programs": plan_.programs,
+        "variants": plan_.variants,
+    }
+    tmp = run_dir / (SWEEP_FILE + ".tmp")
+    tmp.write_text(json.dumps(record, indent=1) + "\n")
+    tmp.replace(run_dir / SWEEP_FILE)
+
+
+def _resume_plan(argv: list[str]) -> tuple[Plan, list[str]]:
+    """The plan of a sweep folder for `resume=RUN_DIR`, the variants' configs from their
+    config.yaml with the host-loop keys of `argv` applied."""
+    items = [a for a in argv if a not in MULTIRUN_FLAGS]
+    pairs = dict(a.lstrip("+").partition("=")[::2] for a in items)
+    bad = [k for k in pairs if k not in config_lib.HOST_KEYS or k == "run_dir"]
+    if bad:
+        raise config_lib.ConfigError(
+            bad[0], "a sweep resumes with its own configs: only host-loop keys beside resume="
+        )
+    run_dir = Path(pairs["resume"])
+    record = json.loads((run_dir / SWEEP_FILE).read_text())
+    host = [a for a in items if not a.startswith("resume=")]
+    configs = []
+    for var in record["variants"]:
+        configs.append(train_lib.load_config([f"resume={run_dir / var['dir']}", *host]))
+    return Plan(run_dir, record["programs"], record["variants"], configs), record["argv"]
+
+
+def run(argv: list[str], verbose: bool = True, stop_after: int | None = None) -> int:
+    """Run (or with `resume=RUN_DIR` continue) a sweep; the exit code (0, 3, 128 + signal).
+
+    stop_after: stop as on SIGTERM (checkpoints, exit 128 + 15) once a chunk reaches this
+    iteration; for tests of resume.
+    """
+    if any(a.startswith("resume=") and a != "resume=" for a in argv):
+        plan_, first_argv = _resume_plan(argv)
+    else:
+        plan_, first_argv = plan(argv), argv
+        plan_.run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = plan_.run_dir
+    _write_sweep(run_dir, first_argv, plan_)
+    rc = 0
+    for p, prog in enumerate(plan_.programs):
+        members = [plan_.variants[i] for i in prog["variants"]]
+        active = [
+            v
+            for v in members
+            if v["status"] not in ("finished",) and "non-finite" not in v["status"]
+        ]
+        if not active:
+            continue
+        label = f"program {p + 1}/{len(plan_.programs)}" + "".join(
+            f" {k}={v}" for k, v in prog["keys"].items()
+        )
+        try:
+            _run_program(plan_, active, label, verbose, stop_after, argv)
+        except train_lib.Interrupted as err:
+            _write_sweep(run_dir, first_argv, plan_)
+            print(f"amf_jax.train: {err}", file=sys.stderr)
+            return 128 + err.signum
+        finally:
+            _write_sweep(run_dir, first_argv, plan_)
+        if any("non-finite" in v["status"] for v in members):
+            rc = 3
+    failed = [v for v in plan_.variants if "non-finite" in v["status"]]
+    for v in failed:
+        print(f"amf_jax.train: stopped: variant {v['index']}: {v['status']}", file=sys.stderr)
+    return rc
+
+
+def _over_lanes(base, num_seeds: int, fn):
+    """`fn(trainer, x)` vmapped over variants, then seeds: a function of (values, x) with
+    values {key: [V]} and x's leaves [V, S, ...] ([V, ...] for one seed). Each variant's
+    trainer is built inside the trace from `base` with its swept values (tracers)."""
+
+    def per_variant(values, x):
+        trainer = trainer_lib.make_trainer(substitute(base, values), validated=True)
+        one = lambda xs: fn(trainer, xs)  # noqa: E731
+        return jax.vmap(one)(x) if num_seeds > 1 else one(x)
+
+    return jax.vmap(per_variant)
+
+
+class Lanes(NamedTuple):
+    """The compiled-program pieces of one program of a sweep (also used by benchmarks)."""
+
+    init: object  # (values, keys [V, S, 2]) -> state [V, S, ...]
+    chunk: object  # (state, values) -> (state, metrics [V, S, chunk, ...])
+    keys: np.ndarray
+    values: dict
+    trainer: trainer_lib.Trainer  # the first variant's, concrete
+
+
+def make_lanes(cfgs: list, swept: list[str], chunk: int) -> Lanes:
+    """The sweep program over the variants `cfgs` (validated configs equal up to `swept`)."""
+    base = dataclasses.replace(cfgs[0], resume="")
+    num_v, num_s = len(cfgs), base.num_seeds
+    dtype = jnp.zeros(()).dtype  # JAX's default float, as the configs' Python floats become
+    values = {k: np.asarray([_get(c, k) for c in cfgs], dtype) for k in swept}
+    seeds = base.seed + np.arange(num_s)
+    one = jax.vmap(jax.random.PRNGKey)(seeds) if num_s > 1 else jax.random.PRNGKey(base.seed)
+    keys = np.stack([np.asarray(one)] * num_v)
+    init = _over_lanes(base, num_s, lambda t, k: t.init(k))
+
+    def chunk_fn(state, values):
+        def body(s, _):  # all lanes share the iteration count: one unbatched warm-up test
+            warm = s.iteration.reshape(-1)[0] < base.warmup_batches
+            return _over_lanes(base, num_s, lambda t, x: t.iteration(x, warm))(values, s)
+
+        state, metrics = jax.lax.scan(body, state, None, length=chunk)  # [chunk, V, S, ...]
+        lead = 2 if num_s > 1 else 1
+        return state, jax.tree.map(lambda m: jnp.moveaxis(m, 0, lead), metrics)
+
+    return Lanes(init, chunk_fn, keys, values, trainer_lib.make_trainer(base))
+
+
+def _slice(tree, v: int):
+    return jax.tree.map(lambda x: x[v], tree)
+
+
+def _fresh_dir(cfg) -> None:
+    import shutil
+
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in (checkpoint.CHECKPOINT_DIR, "tb"):
+        shutil.rmtree(run_dir / name, ignore_errors=True)
+    (run_dir / "metrics.jsonl").unlink(missing_ok=True)
+    cfg = dataclasses.replace(cfg, resume="")
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(config_lib.to_dict(cfg), sort_keys=False))
+
+
+def _restore(lanes: Lanes, cfgs: list, mngrs: list) -> tuple[object, int, list[int]]:
+    """The variants' latest checkpoints stacked on the variant axis; (state, iteration,
+    env steps + 1 of each for TensorBoard's purge)."""
+    keys0 = jnp.asarray(lanes.keys[0])
+    like = jax.eval_shape(
+        jax.vmap(lanes.trainer.init) if cfgs[0].num_seeds > 1 else lanes.trainer.init, keys0
+    )
+    states, done, purge = [], set(), []
+    for cfg, mngr in zip(cfgs, mngrs, strict=True):
+        step = checkpoint.latest_step(cfg.run_dir)
+        if step is None:
+            raise config_lib.ConfigError("resume", f"{cfg.run_dir} has no checkpoint")
+        host, record = checkpoint.restore(mngr, step, like)
+        states.append(host)
+        done.add(int(record["iteration"]))
+        purge.append(int(record["env_steps"]) + 1)
+    if len(done) != 1:
+        raise config_lib.ConfigError(
+            "resume", f"the variants' checkpoints are at different iterations {sorted(done)}"
+        )
+    return jax.tree.map(lambda *xs: np.stack(xs), *states), done.pop(), purge
+
+
+def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_after, argv):
+    """One program of the sweep: all `members` (variant records of plan_) as lanes."""
+    cfgs = [plan_.configs[v["index"]] for v in members]
+    swept = list(members[0]["values"])
+    base = cfgs[0]
+    resume = bool(base.resume)
+    num_v, num_s = len(cfgs), base.num_seeds
+    total = base.warmup_batches + base.num_iterations
+    chunk = train_lib._chunk_length(total, base.log_every)
+    lanes = make_lanes(cfgs, swept, chunk)
+    dirs = [Path(c.run_dir) for c in cfgs]
+    mngrs = [checkpoint.manager(d, base.keep_checkpoints) for d in dirs]
+    t0 = time.perf_counter()
+    if resume:
+        host, done, purge = _restore(lanes, cfgs, mngrs)
+        for d in dirs:
+            train_lib._truncate_metrics(d / "metrics.jsonl", done)
+    else:
+        for cfg in cfgs:
+            _fresh_dir(cfg)
+        host = jax.device_get(jax.jit(lanes.init)(lanes.values, lanes.keys))
+        done, purge = 0, [None] * num_v
+    for d in dirs:
+        train_lib._write_run_info(d, done if resume else None)
+    env_axis = 1 + (num_s > 1)  # [V, S, E] or [V, E]
+    state = parallel.place(jax.device_put(host), base.num_devices, env_axis)
+    del host
+    jit_kw = {}
+    if base.num_devices > 1:
+        placed = parallel.jit_shardings(state, base.num_devices, env_axis)
+        replicated = placed["out_shardings"][1]
+        jit_kw = {
+            "in_shardings": (*placed["in_shardings"], replicated),
+            "out_shardings": placed["out_shardings"],
+        }
+    compiled = jax.jit(lanes.chunk, donate_argnums=0, **jit_kw)
+    compiled = compiled.lower(state, lanes.values).compile()
+    compile_s = time.perf_counter() - t0
+    for v in members:
+        v["status"] = "running"
+    show = _Progress(
+        base.progress if verbose else "off", total, base.warmup_batches, num_v, num_s, label
+    )
+    show.note(
+        f"{label}: compiled in {compile_s:.1f}s: {num_v} variant(s) x {num_s} seed(s) = "
+        f"{num_v * num_s} lanes, {total} iterations ({base.warmup_batches} warm-up) of "
+        f"{base.batch_size} env steps, {chunk} per chunk -> {plan_.run_dir}"
+        + (f" (resumed at iteration {done})" if resume else "")
+    )
+    seeds = base.seed + np.arange(num_s)
+    writers = [log_lib.JsonlWriter(str(d / "metrics.jsonl")) for d in dirs]
+    boards = [
+        log_lib.TensorBoardWriter(str(d / "tb"), seeds, p) for d, p in zip(dirs, purge, strict=True)
+    ]
+    saved, chunks = done, 0
+    alive = [True] * num_v
+    try:
+        with train_lib._Signals() as signals:
+            while done < total and signals.received is None:
+                t = time.perf_counter()
+                state, metrics = compiled(state, lanes.values)
+                metrics = jax.device_get(metrics)
+                done += chunk
+                chunks += 1
+                wall = time.perf_counter() - t
+                sps = chunk * base.batch_size * num_s / wall  # one variant's share
+                stop = signals.received is not None or (
+                    stop_after is not None and done >= stop_after
+                )
+                save = chunks % base.checkpoint_every == 0 or done >= total or stop
+                host = jax.device_get(state) if save else None
+                means = []
+                for v in range(num_v):
+                    if not alive[v]:
+                        means.append(None)
+                        continue
+                    rows = []
+                    for seed, m in zip(
+                        seeds, train_lib._split_seeds(_slice(metrics, v), num_s), strict=True
+                    ):
+                        for row in log_lib.rows(m, chunk):
+                            row.update(seed=int(seed), sps=sps, compile_s=compile_s)
+                            if not row.pop("warmup"):
+                                rows.append(row)
+                    bad = train_lib._first_nonfinite_row(rows)
+                    if bad is None and save:
+                        bad = train_lib._save(mngrs[v], _slice(host, v), done, saved)
+                    if bad is not None:
+                        alive[v] = False
+                        where = f"iteration {saved}" if saved else "none"
+                        members[v]["status"] = f"non-finite {bad}; last good checkpoint: {where}"
+                        show.note(f"{label}: variant {members[v]['index']}: {members[v]['status']}")
+                        means.append(None)
+                        continue
+                    for row in rows:
+                        writers[v].write(row)
+                        boards[v].write(row)
+                    means.append(train_lib.seed_mean(rows) if rows else None)
+                if save:
+                    saved = done
+                show.update(means, done, wall / chunk, [v["index"] for v in members])
+                if stop and done < total:
+                    signals.received = signals.received or signal.SIGTERM
+            for v, member in enumerate(members):
+                if alive[v]:
+                    member["status"] = (
+                        "finished" if done >= total else f"stopped at iteration {saved}"
+                    )
+            if signals.received is not None and done < total:
+                name = signal.Signals(signals.received).name
+                raise train_lib.Interrupted(
+                    signals.received,
+                    f"{name}: checkpoints at iteration {saved} in {plan_.run_dir}/<i>; continue "
+                    f"with python -m amf_jax.train resume={plan_.run_dir}",
+                )
+    finally:
+        show.close()
+        for w in (*writers, *boards, *mngrs):
+            w.close()
+
+
+class _Progress:
+    """The sweep as a whole: iterations of the program, env steps/s over all lanes, ETA, and
+    the best and worst variant's return (mean over its seeds). `bar` (rich), `lines`, `off`."""
+
+    def __init__(self, mode, total, warmup, num_v, num_s, label):
+        if mode == "auto":
+            mode = "bar" if sys.stdout.isatty() else "lines"
+        self._mode, self._total, self._warmup = mode, total, warmup
+        self._lanes, self._label = num_v * num_s, label
+        self._bar = None
+        if mode == "bar":
+            from rich import progress
+
+            self._bar = progress.Progress(
+                progress.TextColumn("[bold]{task.description}"),
+                progress.BarColumn(),
+                progress.MofNCompleteColumn(),
+                progress.TextColumn("it  {task.fields[sps]} env steps/s (all lanes)"),
+                progress.TimeRemainingColumn(),
+                progress.TextColumn("{task.fields[spread]}"),
+                refresh_per_second=4,
+            )
+            self._bar.start()
+            self._task = self._bar.add_task(label, total=total, sps="-", spread="")
+
+    def spread(self, means: list, indices: list[int]) -> str:
+        """`return best R (variant i) worst R (variant j)` over the variants alive."""
+        got = [
+            (m["episode_return"], i)
+            for m, i in zip(means, indices, strict=True)
+            if m is not None and m.get("episode_return") is not None
+        ]
+        if not got:
+            return "return -"
+        (best, i), (worst, j) = max(got), min(got)
+        return f"return best {best:.1f} (variant {i}) worst {worst:.1f} (variant {j})"
+
+    def update(self, means: list, done: int, seconds_per_iteration: float, indices) -> None:
+        batch_rows = [m for m in means if m is not None]
+        steps = batch_rows[0]["env_steps"] if batch_rows else 0
+        eta = datetime.timedelta(seconds=round((self._total - done) * seconds_per_iteration))
+        spread = self.spread(means, indices)
+        per_lane = batch_rows[0]["sps"] / batch_rows[0].get("seeds", 1) if batch_rows else 0.0
+        sps = f"{per_lane * self._lanes:.0f}"
+        if self._bar is not None:
+            self._bar.update(self._task, completed=done, sps=sps, spread=spread)
+        elif self._mode == "lines":
+            phase = "warm-up" if not batch_rows else f"steps {steps}"
+            print(
+                f"{self._label}  it {done}/{self._total}  {phase}  {spread}  "
+                f"sps {sps} ({self._lanes} lanes)  ETA {eta}",
+                flush=True,
+            )
+
+    def note(self, text: str) -> None:
+        if self._bar is not None:
+            self._bar.console.print(text)
+        elif self._mode != "off":
+            print(text, flush=True)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+def main(argv: list[str]) -> int:
+    """The CLI of a sweep (train.main hands `-m` command lines here): exit codes as train's."""
+    try:
+        return run(argv)
+    except config_lib.ConfigError as err:
+        print(f"amf_jax.train: bad config: {err}", file=sys.stderr)
+        return 2
