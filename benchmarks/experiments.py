@@ -59,6 +59,31 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # delayed reward? The same AMF run with beta / 10.
     "hopper_amf_beta0.002": (*PAPER, "env=hopper", "method=amf", "env.beta=0.002"),
 }
+# Issue 18, "What drives AMF's bonus": the faithful defaults (model schedule "phase",
+# orthogonal init with output scale 0.01, alpha's Adam eps 1e-5 and clip 0.5) against
+# surprise and PPO, all on one GPU; eq. 16's denominator held or differentiated inside J; and
+# the first version's defaults on the same platform, for the side-by-side.
+FIRST_VERSION = (
+    "method.model.schedule=step",
+    "method.model.init=glorot",
+    "method.meta_eps=1e-8",
+    "method.meta_clip=0",
+)
+for _env in ("hopper", "walker2d"):
+    EXPERIMENTS.update(
+        {
+            f"{_env}_amf_faithful": (*PAPER, f"env={_env}", "method=amf"),
+            f"{_env}_amf_faithful_hold": (
+                *PAPER,
+                f"env={_env}",
+                "method=amf",
+                "method.meta_normalizer=hold",
+            ),
+            f"{_env}_amf_first_version": (*PAPER, f"env={_env}", "method=amf", *FIRST_VERSION),
+            f"{_env}_surprise_faithful": (*PAPER, f"env={_env}", "method=surprise"),
+            f"{_env}_ppo_gpu": (*PAPER, f"env={_env}", "method=ppo"),
+        }
+    )
 # `hopper_amf` itself, run on the other platform: CPU and GPU round floats differently, so the
 # seeds' trajectories part; how far apart do ten seeds land?
 EXPERIMENTS["hopper_amf_cpu"] = EXPERIMENTS["hopper_amf"]
