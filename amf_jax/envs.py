@@ -5,7 +5,7 @@
 stack, innermost first:
 
 1. the brax env on ``backend='mjx'`` with the MJX Newton solver set to
-   ``solver_iterations`` / ``ls_iterations`` (``make_env``'s default 1 / 4, DESIGN.md §5;
+   ``solver_iterations`` / ``ls_iterations`` (``make_env``'s default 1 / 4, docs/design.md §5;
    brax's own hopper, walker2d and halfcheetah use 4 / 50, and ``configs/env/halfcheetah.yaml``
    keeps 4 / 50: at 1 / 4 its physics diverges to NaN under random actions),
 2. ``EpisodeWrapper``: time limit, truncation flag, undelayed episode return and length,
@@ -27,32 +27,59 @@ and flags, int32 for counts), so a ``lax.scan`` rollout has a fixed carry:
 - ``"terminal/obs"`` [O] f32: the true next observation s_{t+1} of this step, before any
   auto-reset. Equal to ``state.obs`` except on done steps, where ``state.obs`` is already
   the first observation of the next episode.
-- ``"reset/pipeline_state"``, ``"reset/obs"``: the cached reset state (see below).
+- ``"reset/pipeline_state"``, ``"reset/obs"`` [P, O]: the pool of P fresh reset states,
+  ``"reset/next"`` [] i32: how many of them this env has used since the last refresh (see
+  below).
 
 ``state.reward`` is the delayed reward: with Δ > 0, the sum of r since the last release on
 the Δ-th step since that release or on the episode's last step, and 0 otherwise; with
 Δ = 0 it equals r_t. Δ = 0 uses the same wrappers and the same reset keys, so Δ = 0 and
 Δ = 40 give identical observations and dones for the same keys and actions.
 
-Fresh resets (DESIGN.md "Decisions already taken"). Brax's ``AutoResetWrapper`` keeps the
-first state of each env forever, so every episode of a run would restart from one of
-``num_envs`` start states. Calling the physics reset inside ``step`` under ``vmap`` would
-run it for every env on every step (``jnp.where`` evaluates both branches). Instead each
-env caches one reset state in ``info`` and ``step`` only selects it on done steps (a
-``jnp.where`` per leaf, no physics). ``refresh_reset_pool(env, state, key)`` redraws the
-cache of a whole batch with fresh keys: one vmapped physics reset per env, called by the
-trainer once per iteration. Within an iteration an env that finishes several episodes
-restarts them all from the same cached state; across iterations the start states are
-fresh. ``reset(key)`` fills the cache from a split of ``key``, so the first episode and
-the first cached reset differ.
+Fresh resets (docs/design.md §1, "Decisions already taken"). Brax's ``AutoResetWrapper``
+keeps the first state of each env forever, so every episode of a run would restart from one
+of ``num_envs`` start states. Calling the physics reset inside ``step`` under ``vmap`` would
+run it for every env on every step (``jnp.where`` evaluates both branches). Instead each env
+keeps a pool of ``reset_pool`` (default ``RESET_POOL`` = 4) fresh reset states in ``info``
+and a pointer ``"reset/next"``; a done step selects the pool's next state (a gather and a
+``jnp.where`` per leaf, no physics) and advances the pointer. ``refresh_reset_pool(env,
+state, key)`` redraws the pools of a whole batch with fresh keys and sets the pointers back
+to 0: one vmapped physics reset per pool slot, called by the trainer once per iteration
+(≈ ``reset_pool`` / (unroll_length × frame skip) of the rollout's physics: 4 / 512 for
+Hopper at the paper's 128 steps). So every episode starts from a state drawn for it alone,
+unless an env finishes more than ``reset_pool`` episodes within one iteration (episodes
+shorter than unroll_length / reset_pool steps: 32 at the paper's sizes); those after the
+``reset_pool``-th restart the pool from its first state. ``reset(key)`` fills the pool from
+a split of ``key``, so the first episode and the pool differ.
 """
 
+import contextlib
 import functools
+import io
+import sys
+import warnings
 
 import jax
 import jax.numpy as jnp
-from brax import envs as brax_envs
-from brax.envs.base import Env, State, Wrapper
+
+
+def _quiet_brax_import():
+    """Import brax without its import-time noise: mujoco.mjx prints `Failed to import warp`
+    (an optional GPU backend this package does not use) and brax warns that it is no longer
+    maintained (it serves here as the env API only). Anything else printed is passed on."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*(not actively being maintained|JAXopt)")
+        warnings.filterwarnings("ignore", category=DeprecationWarning, module="jaxopt")
+        from brax import envs as brax_envs
+        from brax.envs.base import Env, State, Wrapper
+    for line in out.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+            print(line, file=sys.stdout)
+    return brax_envs, Env, State, Wrapper
+
+
+brax_envs, Env, State, Wrapper = _quiet_brax_import()
 
 # Our names -> brax registry names (``brax.envs._envs``).
 _BRAX_NAMES = {
@@ -64,6 +91,7 @@ _BRAX_NAMES = {
     "inverted_pendulum": "inverted_pendulum",
 }
 ENV_NAMES = tuple(_BRAX_NAMES)
+RESET_POOL = 4  # fresh reset states per env and iteration
 
 _F32 = jnp.float32
 _I32 = jnp.int32
@@ -159,35 +187,49 @@ class DelayedRewardWrapper(Wrapper):
 
 
 class AutoResetWrapper(Wrapper):
-    """Records the true next observation, then restarts done envs from a cached reset.
+    """Records the true next observation, then restarts done envs from a pool of fresh resets.
 
-    ``step`` never calls the physics reset: on done steps it selects the cached
-    ``"reset/pipeline_state"`` / ``"reset/obs"`` leaf by leaf. Refill the cache with
+    ``step`` never calls the physics reset: on a done step it selects the pool's next state
+    (``"reset/next"``, counted modulo the pool size) leaf by leaf. Refill the pool with
     ``refresh_reset_pool``. See the module docstring for why.
     """
 
+    def __init__(self, env: Env, reset_pool: int = RESET_POOL):
+        super().__init__(env)
+        if reset_pool < 1:
+            raise ValueError(f"reset_pool must be >= 1, got {reset_pool}")
+        self.reset_pool = reset_pool
+
     def reset(self, rng: jax.Array) -> State:
-        # Both resets in one vmapped call: one physics reset in the program, half the compile.
-        both = jax.vmap(self.env.reset)(jax.random.split(rng))
+        key_first, key_pool = jax.random.split(rng)
+        keys = jnp.concatenate([key_first[None], jax.random.split(key_pool, self.reset_pool)])
+        # All resets in one vmapped call: one physics reset in the program, less to compile.
+        both = jax.vmap(self.env.reset)(keys)
         state = jax.tree.map(lambda x: x[0], both)
-        cached = jax.tree.map(lambda x: x[1], both)
+        pool = jax.tree.map(lambda x: x[1:], both)
         info = {
             **state.info,
             "terminal/obs": state.obs,
-            "reset/pipeline_state": cached.pipeline_state,
-            "reset/obs": cached.obs,
+            "reset/pipeline_state": pool.pipeline_state,
+            "reset/obs": pool.obs,
+            "reset/next": jnp.zeros((), _I32),
         }
         return state.replace(info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
         nstate = self.env.step(state, action)
         done = nstate.done > 0
-        select = lambda cached, x: jnp.where(done, cached, x)
+        slot = nstate.info["reset/next"] % self.reset_pool
+        select = lambda pool, x: jnp.where(done, pool[slot], x)  # noqa: E731
         pipeline_state = jax.tree.map(
             select, nstate.info["reset/pipeline_state"], nstate.pipeline_state
         )
-        obs = jax.tree.map(select, nstate.info["reset/obs"], nstate.obs)
-        info = {**nstate.info, "terminal/obs": nstate.obs}
+        obs = select(nstate.info["reset/obs"], nstate.obs)
+        info = {
+            **nstate.info,
+            "terminal/obs": nstate.obs,
+            "reset/next": nstate.info["reset/next"] + done.astype(_I32),
+        }
         return nstate.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 
     @functools.cached_property
@@ -198,21 +240,27 @@ class AutoResetWrapper(Wrapper):
 
 
 def refresh_reset_pool(env: Env, state: State, key: jax.Array) -> State:
-    """Draws a fresh cached reset state for every env of a batch.
+    """Draws a fresh pool of reset states for every env of a batch.
 
     Args:
       env: an env from ``make_env``.
-      state: batched env state, every leaf with leading axis [N].
-      key: PRNG key; split into N keys, one physics reset per env.
+      state: batched env state, every leaf with leading axis [N]; the pools are [N, P, ...].
+      key: PRNG key; split into N * P keys, one physics reset per pool slot.
 
     Returns:
-      ``state`` with ``"reset/pipeline_state"`` and ``"reset/obs"`` replaced; the current
-      episodes are untouched and done envs restart from the new states from the next done
-      step on.
+      ``state`` with ``"reset/pipeline_state"`` and ``"reset/obs"`` replaced and
+      ``"reset/next"`` set to 0; the current episodes are untouched and done envs restart
+      from the new states from the next done step on.
     """
-    num_envs = state.info["reset/obs"].shape[0]
-    fresh = jax.vmap(env.unwrapped.reset)(jax.random.split(key, num_envs))
-    info = {**state.info, "reset/pipeline_state": fresh.pipeline_state, "reset/obs": fresh.obs}
+    num_envs, pool = state.info["reset/obs"].shape[:2]
+    keys = jax.random.split(key, num_envs * pool).reshape(num_envs, pool, -1)
+    fresh = jax.vmap(jax.vmap(env.unwrapped.reset))(keys)
+    info = {
+        **state.info,
+        "reset/pipeline_state": fresh.pipeline_state,
+        "reset/obs": fresh.obs,
+        "reset/next": jnp.zeros_like(state.info["reset/next"]),
+    }
     return state.replace(info=info)
 
 
@@ -222,6 +270,7 @@ def make_env(
     episode_length: int = 1000,
     solver_iterations: int = 1,
     ls_iterations: int = 4,
+    reset_pool: int = RESET_POOL,
 ) -> Env:
     """Builds one delayed-reward MJX environment (unbatched; vmap its reset and step).
 
@@ -231,6 +280,7 @@ def make_env(
       episode_length: time limit T in env steps (truncation at step T).
       solver_iterations: MJX Newton solver iterations (``opt.iterations``).
       ls_iterations: MJX line-search iterations (``opt.ls_iterations``).
+      reset_pool: fresh reset states per env between two ``refresh_reset_pool`` calls.
 
     Returns:
       The wrapped env: brax env -> EpisodeWrapper -> DelayedRewardWrapper ->
@@ -251,11 +301,13 @@ def make_env(
             f"solver_iterations and ls_iterations must be >= 1, got "
             f"{solver_iterations} and {ls_iterations}"
         )
-    env = brax_envs.get_environment(_BRAX_NAMES[name], backend="mjx")
+    with warnings.catch_warnings():  # brax's "not actively being maintained", on every load
+        warnings.filterwarnings("ignore", message=".*not actively being maintained")
+        env = brax_envs.get_environment(_BRAX_NAMES[name], backend="mjx")
     # The MJX pipeline reads ``env.sys`` at trace time, so the jitted step uses these.
     env.sys = env.sys.tree_replace(
         {"opt.iterations": solver_iterations, "opt.ls_iterations": ls_iterations}
     )
     env = EpisodeWrapper(env, episode_length)
     env = DelayedRewardWrapper(env, delay)
-    return AutoResetWrapper(env)
+    return AutoResetWrapper(env, reset_pool)

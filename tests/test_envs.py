@@ -45,7 +45,8 @@ def _rollout(env, state, actions_t):
             "count": state.info["delay/count"],
             "ep_return": state.info["episode/return"],
             "ep_length": state.info["episode/length"],
-            "cached_obs": state.info["reset/obs"],
+            "cached_obs": state.info["reset/obs"],  # [N, P, O]: the reset pool
+            "next": state.info["reset/next"],
         }
         return state, record
 
@@ -200,29 +201,34 @@ def test_terminal_obs_is_true_next_obs(rollouts):
     done = rec["done"] > 0
     np.testing.assert_array_equal(rec["terminal_obs"][~done], rec["obs"][~done])
     assert np.all(np.any(rec["terminal_obs"][done] != rec["obs"][done], axis=-1))
-    # On done steps obs is the cached reset observation.
-    np.testing.assert_array_equal(rec["obs"][done], rec["cached_obs"][done])
+    # On done steps obs is the pool's next reset observation (the slot "reset/next" - 1 after).
+    slot = (rec["next"] - 1) % rec["cached_obs"].shape[2]
+    picked = np.take_along_axis(rec["cached_obs"], slot[..., None, None], axis=2)[:, :, 0]
+    np.testing.assert_array_equal(rec["obs"][done], picked[done])
 
 
 @pytest.mark.slow
 def test_refresh_reset_pool_gives_fresh_start_states(rollouts):
     rec = rollouts[DELAY]
-    cached0, cached1 = rollouts[DELAY]["cached0"], rollouts[DELAY]["cached1"]
-    # The first episode and the first cached reset differ; every env caches its own state.
-    assert np.all(np.any(rec["obs0"] != cached0, axis=-1))
-    assert len(np.unique(cached0, axis=0)) == NUM_ENVS
-    # The refresh redraws every env's cached state.
+    cached0, cached1 = rollouts[DELAY]["cached0"], rollouts[DELAY]["cached1"]  # [N, P, O]
+    pool = cached0.shape[1]
+    assert pool == envs.RESET_POOL
+    # The first episode and the pool differ; every slot of every env holds its own state.
+    assert np.all(np.any(rec["obs0"][:, None] != cached0, axis=-1))
+    assert len(np.unique(cached0.reshape(-1, cached0.shape[-1]), axis=0)) == NUM_ENVS * pool
+    # The refresh redraws every slot.
     assert np.all(np.any(cached0 != cached1, axis=-1))
     done = rec["done"] > 0
     for i in range(NUM_ENVS):
         first = np.flatnonzero(done[:HALF, i])
         second = HALF + np.flatnonzero(done[HALF:, i])
         assert len(first) >= 1 and len(second) >= 1
+        # The k-th episode end of a half restarts from slot k of that half's pool.
         np.testing.assert_array_equal(
-            rec["obs"][first, i], np.broadcast_to(cached0[i], (len(first), cached0.shape[1]))
+            rec["obs"][first, i], cached0[i, np.arange(len(first)) % pool]
         )
         np.testing.assert_array_equal(
-            rec["obs"][second, i], np.broadcast_to(cached1[i], (len(second), cached1.shape[1]))
+            rec["obs"][second, i], cached1[i, np.arange(len(second)) % pool]
         )
 
 
