@@ -42,6 +42,7 @@ import dataclasses
 import datetime
 import itertools
 import json
+import shutil
 import signal
 import sys
 import time
@@ -318,7 +319,7 @@ def run(argv: list[str], verbose: bool = True, stop_after: int | None = None) ->
             f" {k}={v}" for k, v in prog["keys"].items()
         )
         try:
-            _run_program(plan_, active, label, verbose, stop_after, argv)
+            _run_program(plan_, active, label, verbose, stop_after)
         except train_lib.Interrupted as err:
             _write_sweep(run_dir, first_argv, plan_)
             print(f"amf_jax.train: {err}", file=sys.stderr)
@@ -347,17 +348,28 @@ def _over_lanes(base, num_seeds: int, fn):
 
 
 class Lanes(NamedTuple):
-    """The compiled-program pieces of one program of a sweep (also used by benchmarks)."""
+    """One program of a sweep: V variants x S seeds as lanes (also used by benchmarks).
 
-    init: object  # (values, keys [V, S, 2]) -> state [V, S, ...]
-    chunk: object  # (state, values) -> (state, metrics [V, S, chunk, ...])
+    init(keys) -> state with leaves [V, S, ...] ([V, ...] for one seed); keys: [V, S, 2].
+    iteration(state) -> (state, metrics [V, S, ...]), the lanes' shared warm-up test taken
+    outside the vmaps. phase(name) -> the trainer phase `name` ("model", "rollout", "learn")
+    over the lanes, its per-lane args batched like the state. trainer: the first variant's,
+    concrete (shapes, total_iterations); as_trainer: a Trainer whose `iteration` is the lanes',
+    for train.make_chunk_program.
+    """
+
+    init: object
+    iteration: object
+    phase: object
     keys: np.ndarray
     values: dict
-    trainer: trainer_lib.Trainer  # the first variant's, concrete
+    trainer: trainer_lib.Trainer
+    as_trainer: trainer_lib.Trainer
 
 
-def make_lanes(cfgs: list, swept: list[str], chunk: int) -> Lanes:
-    """The sweep program over the variants `cfgs` (validated configs equal up to `swept`)."""
+def make_lanes(cfgs: list, swept: list[str]) -> Lanes:
+    """The lanes of the variants `cfgs` (validated configs that differ only in `swept`); the
+    swept values are constants of the program, one per variant."""
     base = dataclasses.replace(cfgs[0], resume="")
     num_v, num_s = len(cfgs), base.num_seeds
     dtype = jnp.zeros(()).dtype  # JAX's default float, as the configs' Python floats become
@@ -365,189 +377,219 @@ def make_lanes(cfgs: list, swept: list[str], chunk: int) -> Lanes:
     seeds = base.seed + np.arange(num_s)
     one = jax.vmap(jax.random.PRNGKey)(seeds) if num_s > 1 else jax.random.PRNGKey(base.seed)
     keys = np.stack([np.asarray(one)] * num_v)
-    init = _over_lanes(base, num_s, lambda t, k: t.init(k))
 
-    def chunk_fn(state, values):
-        def body(s, _):  # all lanes share the iteration count: one unbatched warm-up test
-            warm = s.iteration.reshape(-1)[0] < base.warmup_batches
-            return _over_lanes(base, num_s, lambda t, x: t.iteration(x, warm))(values, s)
+    def init(keys):
+        return _over_lanes(base, num_s, lambda t, k: t.init(k))(values, keys)
 
-        state, metrics = jax.lax.scan(body, state, None, length=chunk)  # [chunk, V, S, ...]
-        lead = 2 if num_s > 1 else 1
-        return state, jax.tree.map(lambda m: jnp.moveaxis(m, 0, lead), metrics)
+    def iteration(state, warm=None):
+        if warm is None:  # all lanes share the iteration count: one unbatched warm-up test
+            warm = state.iteration.reshape(-1)[0] < base.warmup_batches
+        return _over_lanes(base, num_s, lambda t, x: t.iteration(x, warm))(values, state)
 
-    return Lanes(init, chunk_fn, keys, values, trainer_lib.make_trainer(base))
+    def phase(name):
+        def run(*args):
+            step = lambda t, a: getattr(t.phases, name)(*a)  # noqa: E731
+            return _over_lanes(base, num_s, step)(values, args)
+
+        return run
+
+    trainer = trainer_lib.make_trainer(base)
+    lanes_cfg = dataclasses.replace(base, num_seeds=1)  # the lanes' vmaps are in `iteration`
+    as_trainer = trainer._replace(iteration=iteration, config=lanes_cfg)
+    return Lanes(init, iteration, phase, keys, values, trainer, as_trainer)
 
 
 def _slice(tree, v: int):
     return jax.tree.map(lambda x: x[v], tree)
 
 
-def _fresh_dir(cfg) -> None:
-    import shutil
+def _variant_rows(metrics, v: int, n: int, num_s: int, seeds, extra: dict) -> list[dict]:
+    """Variant v's training rows of a chunk; metrics leaves [max_chunk, V, S, ...] (host)."""
+    mine = jax.tree.map(lambda x: np.moveaxis(x[:, v], 0, 1) if num_s > 1 else x[:, v], metrics)
+    rows = []
+    for seed, m in zip(seeds, train_lib._split_seeds(mine, num_s), strict=True):
+        for row in log_lib.rows(m, n):
+            row.update(seed=int(seed), **extra)
+            if not row.pop("warmup"):
+                rows.append(row)
+    return rows
 
+
+def _open(cfg, like) -> tuple[object, int, int | None]:
+    """A variant's directory: fresh (emptied, config.yaml written) or, with cfg.resume, its
+    latest checkpoint read into `like`. -> (host state or None, iteration, purge step)."""
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    for name in (checkpoint.CHECKPOINT_DIR, "tb"):
-        shutil.rmtree(run_dir / name, ignore_errors=True)
-    (run_dir / "metrics.jsonl").unlink(missing_ok=True)
-    cfg = dataclasses.replace(cfg, resume="")
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(config_lib.to_dict(cfg), sort_keys=False))
+    metrics = run_dir / "metrics.jsonl"
+    if not cfg.resume:
+        for name in (checkpoint.CHECKPOINT_DIR, "tb"):
+            shutil.rmtree(run_dir / name, ignore_errors=True)
+        metrics.unlink(missing_ok=True)
+        fresh = config_lib.to_dict(dataclasses.replace(cfg, resume=""))
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(fresh, sort_keys=False))
+        train_lib._write_run_info(run_dir, None)
+        return None, 0, None
+    step = checkpoint.latest_step(run_dir)
+    if step is None:
+        raise config_lib.ConfigError("resume", f"{run_dir} has no checkpoint")
+    host, record = checkpoint.load(run_dir, like, step)
+    done = int(record["iteration"])
+    train_lib._truncate_metrics(metrics, done)
+    train_lib._write_run_info(run_dir, done)
+    return host, done, int(record["env_steps"]) + 1
 
 
-def _restore(lanes: Lanes, cfgs: list, mngrs: list) -> tuple[object, int, list[int]]:
-    """The variants' latest checkpoints stacked on the variant axis; (state, iteration,
-    env steps + 1 of each for TensorBoard's purge)."""
-    keys0 = jnp.asarray(lanes.keys[0])
-    like = jax.eval_shape(
-        jax.vmap(lanes.trainer.init) if cfgs[0].num_seeds > 1 else lanes.trainer.init, keys0
-    )
-    states, done, purge = [], set(), []
-    for cfg, mngr in zip(cfgs, mngrs, strict=True):
-        step = checkpoint.latest_step(cfg.run_dir)
-        if step is None:
-            raise config_lib.ConfigError("resume", f"{cfg.run_dir} has no checkpoint")
-        host, record = checkpoint.restore(mngr, step, like)
-        states.append(host)
-        done.add(int(record["iteration"]))
-        purge.append(int(record["env_steps"]) + 1)
+def _start(lanes: Lanes, cfgs: list) -> tuple[object, int, list]:
+    """The lanes' first state: init, or the variants' checkpoints stacked on the variant axis
+    (all at one iteration). -> (host state, iteration, purge steps)."""
+    single = jax.vmap(lanes.trainer.init) if cfgs[0].num_seeds > 1 else lanes.trainer.init
+    like = jax.eval_shape(single, jnp.asarray(lanes.keys[0]))
+    opened = [_open(cfg, like) for cfg in cfgs]
+    if not cfgs[0].resume:
+        return jax.device_get(jax.jit(lanes.init)(lanes.keys)), 0, [None] * len(cfgs)
+    done = {d for _, d, _ in opened}
     if len(done) != 1:
         raise config_lib.ConfigError(
             "resume", f"the variants' checkpoints are at different iterations {sorted(done)}"
         )
-    return jax.tree.map(lambda *xs: np.stack(xs), *states), done.pop(), purge
+    state = jax.tree.map(lambda *xs: np.stack(xs), *(h for h, _, _ in opened))
+    return state, done.pop(), [p for _, _, p in opened]
 
 
-def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_after, argv):
-    """One program of the sweep: all `members` (variant records of plan_) as lanes."""
+def _compile(lanes: Lanes, state, base, max_chunk: int):
+    """The chunk program of train.make_chunk_program over the lanes, compiled for `state`
+    (placed on the devices, environments split over num_devices)."""
+    env_axis = 1 + (base.num_seeds > 1)  # [V, S, E] or [V, E]
+    state = parallel.place(jax.device_put(state), base.num_devices, env_axis)
+    placed = parallel.jit_shardings(state, base.num_devices, env_axis)
+    if placed:  # the iteration count n: replicated, as the metrics
+        placed["in_shardings"] = (*placed["in_shardings"], placed["out_shardings"][1])
+    program = train_lib.make_chunk_program(lanes.as_trainer, max_chunk)
+    jitted = jax.jit(program, donate_argnums=0, **placed)
+    return state, jitted.lower(state, np.int32(max_chunk)).compile()
+
+
+def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_after):
+    """One program of the sweep: the variants `members` (records of plan_) as lanes."""
     cfgs = [plan_.configs[v["index"]] for v in members]
-    swept = list(members[0]["values"])
     base = cfgs[0]
-    resume = bool(base.resume)
-    num_v, num_s = len(cfgs), base.num_seeds
-    total = base.warmup_batches + base.num_iterations
-    chunk = train_lib._chunk_length(total, base.log_every)
-    lanes = make_lanes(cfgs, swept, chunk)
-    dirs = [Path(c.run_dir) for c in cfgs]
-    mngrs = [checkpoint.manager(d, base.keep_checkpoints) for d in dirs]
     t0 = time.perf_counter()
-    if resume:
-        host, done, purge = _restore(lanes, cfgs, mngrs)
-        for d in dirs:
-            train_lib._truncate_metrics(d / "metrics.jsonl", done)
-    else:
-        for cfg in cfgs:
-            _fresh_dir(cfg)
-        host = jax.device_get(jax.jit(lanes.init)(lanes.values, lanes.keys))
-        done, purge = 0, [None] * num_v
-    for d in dirs:
-        train_lib._write_run_info(d, done if resume else None)
-    env_axis = 1 + (num_s > 1)  # [V, S, E] or [V, E]
-    state = parallel.place(jax.device_put(host), base.num_devices, env_axis)
+    lanes = make_lanes(cfgs, [k.lstrip("+") for k in members[0]["values"]])
+    host, done, purge = _start(lanes, cfgs)
+    total = lanes.trainer.total_iterations
+    max_chunk = min(base.log_every, total)
+    state, compiled = _compile(lanes, host, base, max_chunk)
     del host
-    jit_kw = {}
-    if base.num_devices > 1:
-        placed = parallel.jit_shardings(state, base.num_devices, env_axis)
-        replicated = placed["out_shardings"][1]
-        jit_kw = {
-            "in_shardings": (*placed["in_shardings"], replicated),
-            "out_shardings": placed["out_shardings"],
-        }
-    compiled = jax.jit(lanes.chunk, donate_argnums=0, **jit_kw)
-    compiled = compiled.lower(state, lanes.values).compile()
     compile_s = time.perf_counter() - t0
-    for v in members:
-        v["status"] = "running"
+    num_v, num_s = len(cfgs), base.num_seeds
     show = _Progress(
-        base.progress if verbose else "off", total, base.warmup_batches, num_v, num_s, label
+        base.progress if verbose else "off",
+        total,
+        num_v,
+        num_s,
+        label,
+        [v["index"] for v in members],
     )
     show.note(
         f"{label}: compiled in {compile_s:.1f}s: {num_v} variant(s) x {num_s} seed(s) = "
         f"{num_v * num_s} lanes, {total} iterations ({base.warmup_batches} warm-up) of "
-        f"{base.batch_size} env steps, {chunk} per chunk -> {plan_.run_dir}"
-        + (f" (resumed at iteration {done})" if resume else "")
+        f"{base.batch_size} env steps -> {plan_.run_dir}"
+        + (f" (resumed at iteration {done})" if base.resume else "")
     )
+    for v in members:
+        v["status"] = "running"
+    dirs = [Path(c.run_dir) for c in cfgs]
     seeds = base.seed + np.arange(num_s)
-    writers = [log_lib.JsonlWriter(str(d / "metrics.jsonl")) for d in dirs]
-    boards = [
-        log_lib.TensorBoardWriter(str(d / "tb"), seeds, p) for d, p in zip(dirs, purge, strict=True)
-    ]
-    saved, chunks = done, 0
-    alive = [True] * num_v
+    sinks = _Sinks(dirs, base.keep_checkpoints, seeds, purge)
     try:
-        with train_lib._Signals() as signals:
-            while done < total and signals.received is None:
-                t = time.perf_counter()
-                state, metrics = compiled(state, lanes.values)
-                metrics = jax.device_get(metrics)
-                done += chunk
-                chunks += 1
-                wall = time.perf_counter() - t
-                sps = chunk * base.batch_size * num_s / wall  # one variant's share
-                stop = signals.received is not None or (
-                    stop_after is not None and done >= stop_after
-                )
-                save = chunks % base.checkpoint_every == 0 or done >= total or stop
-                host = jax.device_get(state) if save else None
-                means = []
-                for v in range(num_v):
-                    if not alive[v]:
-                        means.append(None)
-                        continue
-                    rows = []
-                    for seed, m in zip(
-                        seeds, train_lib._split_seeds(_slice(metrics, v), num_s), strict=True
-                    ):
-                        for row in log_lib.rows(m, chunk):
-                            row.update(seed=int(seed), sps=sps, compile_s=compile_s)
-                            if not row.pop("warmup"):
-                                rows.append(row)
-                    bad = train_lib._first_nonfinite_row(rows)
-                    if bad is None and save:
-                        bad = train_lib._save(mngrs[v], _slice(host, v), done, saved)
-                    if bad is not None:
-                        alive[v] = False
-                        where = f"iteration {saved}" if saved else "none"
-                        members[v]["status"] = f"non-finite {bad}; last good checkpoint: {where}"
-                        show.note(f"{label}: variant {members[v]['index']}: {members[v]['status']}")
-                        means.append(None)
-                        continue
-                    for row in rows:
-                        writers[v].write(row)
-                        boards[v].write(row)
-                    means.append(train_lib.seed_mean(rows) if rows else None)
-                if save:
-                    saved = done
-                show.update(means, done, wall / chunk, [v["index"] for v in members])
-                if stop and done < total:
-                    signals.received = signals.received or signal.SIGTERM
-            for v, member in enumerate(members):
-                if alive[v]:
-                    member["status"] = (
-                        "finished" if done >= total else f"stopped at iteration {saved}"
-                    )
-            if signals.received is not None and done < total:
-                name = signal.Signals(signals.received).name
-                raise train_lib.Interrupted(
-                    signals.received,
-                    f"{name}: checkpoints at iteration {saved} in {plan_.run_dir}/<i>; continue "
-                    f"with python -m amf_jax.train resume={plan_.run_dir}",
-                )
+        _loop(base, compiled, state, done, compile_s, members, sinks, show, stop_after, plan_)
     finally:
         show.close()
-        for w in (*writers, *boards, *mngrs):
-            w.close()
+        sinks.close()
+
+
+class _Sinks:
+    """Per variant: metrics.jsonl, TensorBoard events and the checkpoint manager."""
+
+    def __init__(self, dirs, keep, seeds, purge):
+        self.writers = [log_lib.JsonlWriter(str(d / "metrics.jsonl")) for d in dirs]
+        self.boards = [
+            log_lib.TensorBoardWriter(str(d / "tb"), seeds, p)
+            for d, p in zip(dirs, purge, strict=True)
+        ]
+        self.managers = [checkpoint.manager(d, keep) for d in dirs]
+
+    def write(self, v: int, rows: list[dict]) -> None:
+        for row in rows:
+            self.writers[v].write(row)
+            self.boards[v].write(row)
+
+    def close(self) -> None:
+        for sink in (*self.writers, *self.boards, *self.managers):
+            sink.close()
+
+
+def _loop(base, compiled, state, done, compile_s, members, sinks, show, stop_after, plan_):
+    """Chunks until the end, a signal or `stop_after`; per variant between chunks: its rows,
+    the NaN/Inf check (a bad variant stops being logged) and its checkpoint."""
+    total = base.warmup_batches + base.num_iterations
+    num_s, seeds = base.num_seeds, base.seed + np.arange(base.num_seeds)
+    alive, saved, since, last_save = [True] * len(members), done, 0, time.monotonic()
+    with train_lib._Signals() as signals:
+        while done < total and signals.received is None:
+            n = train_lib.chunk_size(done, total, base.warmup_batches, base.log_every)
+            t = time.perf_counter()
+            state, metrics = compiled(state, np.int32(n))
+            metrics = jax.device_get(metrics)
+            wall = time.perf_counter() - t
+            done, since = done + n, since + 1
+            stop = signals.received is not None or (stop_after is not None and done >= stop_after)
+            due = train_lib._checkpoint_due(base, since, time.monotonic() - last_save)
+            save = due or done >= total or stop
+            host = jax.device_get(state) if save else None
+            extra = {"sps": n * base.batch_size * num_s / wall, "compile_s": compile_s}
+            means = [None] * len(members)
+            for v, member in enumerate(members):
+                if not alive[v]:
+                    continue
+                rows = _variant_rows(metrics, v, n, num_s, seeds, extra)
+                bad = train_lib._first_nonfinite_row(rows)
+                if bad is None and save:
+                    bad = train_lib._save(sinks.managers[v], _slice(host, v), done, saved)
+                if bad is not None:
+                    alive[v] = False
+                    where = f"iteration {saved}" if saved else "none"
+                    member["status"] = f"non-finite {bad}; last good checkpoint: {where}"
+                    show.note(f"variant {member['index']}: {member['status']}")
+                    continue
+                sinks.write(v, rows)
+                means[v] = train_lib.seed_mean(rows) if rows else None
+            if save:
+                saved, since, last_save = done, 0, time.monotonic()
+            show.update(means, done, wall / n)
+            if stop and done < total and signals.received is None:
+                signals.received = signal.SIGTERM
+        for v, member in enumerate(members):
+            if alive[v]:
+                member["status"] = "finished" if done >= total else f"stopped at iteration {saved}"
+        if signals.received is not None and done < total:
+            name = signal.Signals(signals.received).name
+            raise train_lib.Interrupted(
+                signals.received,
+                f"{name}: checkpoints at iteration {saved} in {plan_.run_dir}/<i>; continue "
+                f"with python -m amf_jax.train resume={plan_.run_dir}",
+            )
 
 
 class _Progress:
     """The sweep as a whole: iterations of the program, env steps/s over all lanes, ETA, and
     the best and worst variant's return (mean over its seeds). `bar` (rich), `lines`, `off`."""
 
-    def __init__(self, mode, total, warmup, num_v, num_s, label):
+    def __init__(self, mode: str, total: int, num_v: int, num_s: int, label: str, indices):
         if mode == "auto":
             mode = "bar" if sys.stdout.isatty() else "lines"
-        self._mode, self._total, self._warmup = mode, total, warmup
-        self._lanes, self._label = num_v * num_s, label
+        self._mode, self._total, self._num_s = mode, total, num_s
+        self._lanes, self._label, self._indices = num_v * num_s, label, list(indices)
         self._bar = None
         if mode == "bar":
             from rich import progress
@@ -556,7 +598,7 @@ class _Progress:
                 progress.TextColumn("[bold]{task.description}"),
                 progress.BarColumn(),
                 progress.MofNCompleteColumn(),
-                progress.TextColumn("it  {task.fields[sps]} env steps/s (all lanes)"),
+                progress.TextColumn("it  {task.fields[sps]} env steps/s"),
                 progress.TimeRemainingColumn(),
                 progress.TextColumn("{task.fields[spread]}"),
                 refresh_per_second=4,
@@ -564,11 +606,11 @@ class _Progress:
             self._bar.start()
             self._task = self._bar.add_task(label, total=total, sps="-", spread="")
 
-    def spread(self, means: list, indices: list[int]) -> str:
-        """`return best R (variant i) worst R (variant j)` over the variants alive."""
+    def spread(self, means: list) -> str:
+        """`return best R (variant i) worst R (variant j)` over the variants logged."""
         got = [
             (m["episode_return"], i)
-            for m, i in zip(means, indices, strict=True)
+            for m, i in zip(means, self._indices, strict=True)
             if m is not None and m.get("episode_return") is not None
         ]
         if not got:
@@ -576,19 +618,17 @@ class _Progress:
         (best, i), (worst, j) = max(got), min(got)
         return f"return best {best:.1f} (variant {i}) worst {worst:.1f} (variant {j})"
 
-    def update(self, means: list, done: int, seconds_per_iteration: float, indices) -> None:
-        batch_rows = [m for m in means if m is not None]
-        steps = batch_rows[0]["env_steps"] if batch_rows else 0
+    def update(self, means: list, done: int, seconds_per_iteration: float) -> None:
+        rows = [m for m in means if m is not None]
+        # A row's sps is one variant's (its seeds'); the sweep's is that times the variants.
+        sps = f"{rows[0]['sps'] * self._lanes / self._num_s:.0f}" if rows else "-"
         eta = datetime.timedelta(seconds=round((self._total - done) * seconds_per_iteration))
-        spread = self.spread(means, indices)
-        per_lane = batch_rows[0]["sps"] / batch_rows[0].get("seeds", 1) if batch_rows else 0.0
-        sps = f"{per_lane * self._lanes:.0f}"
         if self._bar is not None:
-            self._bar.update(self._task, completed=done, sps=sps, spread=spread)
+            self._bar.update(self._task, completed=done, sps=sps, spread=self.spread(means))
         elif self._mode == "lines":
-            phase = "warm-up" if not batch_rows else f"steps {steps}"
+            steps = f"steps {rows[0]['env_steps']}" if rows else "warm-up"
             print(
-                f"{self._label}  it {done}/{self._total}  {phase}  {spread}  "
+                f"{self._label}  it {done}/{self._total}  {steps}  {self.spread(means)}  "
                 f"sps {sps} ({self._lanes} lanes)  ETA {eta}",
                 flush=True,
             )

@@ -1,0 +1,176 @@
+"""Sweeps (amf_jax/sweep.py): the grid, bad sweeps, and variant i seed s == the single run.
+
+The runs share one small PPO program (smoke preset, 2 warm-up + 4 training iterations of 128
+env steps; 2 variants of ppo.policy_lr x 2 seeds): an uninterrupted sweep, the same sweep
+stopped after its first training chunk and resumed (the persistent compile cache serves it),
+and the single run of variant 1 seed 1 (a second compile).
+"""
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+import yaml
+
+from amf_jax import config as config_lib
+from amf_jax import sweep
+from amf_jax import train as train_lib
+
+LRS = ("0.0003", "0.003")
+SWEEP = ["-m", f"ppo.policy_lr={','.join(LRS)}", "num_seeds=2", "method=ppo", "preset=smoke"]
+SMALL = ["total_steps=512", "progress=off"]  # 2 warm-up + 4 training iterations, chunks of 2
+WALL_CLOCK = ("sps", "compile_s")
+# (rtol, atol): a lane of the vmapped sweep against the unbatched single run (float rounding
+# of batched kernels only; the two variants differ by far more).
+CLOSE = {"episode_return": (1e-4, 0), "ppo/value_loss": (1e-3, 1e-6), "ppo/approx_kl": (1e-2, 1e-7)}
+
+
+def _rows(run_dir) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def _no_wall(rows):
+    return [{k: v for k, v in r.items() if k not in WALL_CLOCK} for r in rows]
+
+
+def test_split_values_keeps_brackets_and_quotes():
+    assert sweep.split_values("0.1,0.2") == ["0.1", "0.2"]
+    assert sweep.split_values("[64,64],[32,32]") == ["[64,64]", "[32,32]"]
+    assert sweep.split_values("'a,b',c") == ["'a,b'", "c"]
+    assert sweep.split_values("0.1") == ["0.1"]
+
+
+def test_parse_sorts_axes_into_programs_and_variants():
+    grid = sweep.parse(["-m", "env=hopper,walker2d", "env.beta=0.1,0.2,0.3", "num_seeds=2"])
+    assert grid.fixed == ["num_seeds=2"]
+    assert grid.programs == {"env": ["hopper", "walker2d"]}
+    assert grid.variants == {"env.beta": ["0.1", "0.2", "0.3"]}
+    # A float read as a Python number (method.h) expands into programs, not variants.
+    assert sweep.parse(["-m", "method.h=0.1,0.2"]).programs == {"method.h": ["0.1", "0.2"]}
+
+
+def test_plan_numbers_variants_over_programs_then_values(tmp_path):
+    args = ["-m", "method=ppo,surprise", "env.beta=0.1,0.2", "preset=smoke"]
+    plan = sweep.plan([*args, f"run_dir={tmp_path}"])
+    got = [(v["index"], v["program"], v["overrides"]) for v in plan.variants]
+    assert got == [
+        (0, 0, {"method": "ppo", "env.beta": "0.1"}),
+        (1, 0, {"method": "ppo", "env.beta": "0.2"}),
+        (2, 1, {"method": "surprise", "env.beta": "0.1"}),
+        (3, 1, {"method": "surprise", "env.beta": "0.2"}),
+    ]
+    assert [p["variants"] for p in plan.programs] == [[0, 1], [2, 3]]
+    assert [c.env.beta for c in plan.configs] == [0.1, 0.2, 0.1, 0.2]
+    assert [c.method.name for c in plan.configs] == ["ppo", "ppo", "surprise", "surprise"]
+    assert [c.run_dir for c in plan.configs] == [str(tmp_path / str(i)) for i in range(4)]
+
+
+def test_substitute_replaces_nested_fields_only():
+    cfg = config_lib.TrainConfig()
+    new = sweep.substitute(cfg, {"env.beta": 0.5, "method.model.kappa": 0.25})
+    assert new.env.beta == 0.5 and new.method.model.kappa == 0.25
+    assert new.env.name == cfg.env.name and new.method.model.c_reg == cfg.method.model.c_reg
+    assert cfg.env.beta == 0.02  # frozen: the original is untouched
+
+
+@pytest.mark.parametrize(
+    "args, key, words",
+    [
+        (["env.betaa=0.1,0.2"], "env.betaa", "unknown key"),
+        (["seed=0,1"], "seed", "num_seeds"),
+        (["run_dir=a,b"], "run_dir", "cannot be swept"),
+        (["env.beta="], "env.beta", "empty sweep list"),
+        (["env.beta=0.1,,0.2"], "env.beta", "empty item"),
+        (["method.meta_lr=null,0.01"], "method.meta_lr", "a number in every variant"),
+        (["env.beta=0.1,0.2", "env.beta=0.3,0.4"], "env.beta", "given twice"),
+    ],
+)
+def test_bad_sweep_is_one_line_naming_the_key_and_exit_2(args, key, words, tmp_path, capsys):
+    run_dir = tmp_path / "bad"
+    rc = train_lib.main(["-m", *args, "preset=smoke", f"run_dir={run_dir}"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith(f"amf_jax.train: bad config: {key}:") and words in err, err
+    assert not run_dir.exists()  # nothing written before the whole sweep is known good
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["amf", "curiosity"])
+def test_every_sweepable_key_traces_inside_one_program(method):
+    """Every SWEEPABLE key swept at once: the iteration traces with those floats as tracers
+    (a Python comparison or float() on one of them would raise here). amf reads the trust
+    region's and α's keys, curiosity the Adam models' (adam_lr, forward_weight)."""
+    base = train_lib.load_config([f"method={method}", "preset=smoke", "method.meta_lr=0.01"])
+    scaled = lambda f: {k: float(sweep._get(base, k)) * f for k in sweep.SWEEPABLE}  # noqa: E731
+    cfgs = [config_lib.validate(sweep.substitute(base, scaled(f))) for f in (1.0, 0.5)]
+    lanes = sweep.make_lanes(cfgs, list(sweep.SWEEPABLE))
+    state = jax.eval_shape(lanes.init, lanes.keys)
+    state, metrics = jax.eval_shape(lanes.iteration, state)
+    assert state.iteration.shape == (2,)  # [V], one seed
+    assert metrics["ppo/value_loss"].shape == (2,)
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("sweep")
+    assert sweep.run([*SWEEP, *SMALL, f"run_dir={run_dir}"], verbose=False) == 0
+    return run_dir
+
+
+@pytest.mark.slow
+def test_sweep_writes_a_run_dir_per_variant_and_sweep_json(swept):
+    record = json.loads((swept / "sweep.json").read_text())
+    assert [v["status"] for v in record["variants"]] == ["finished", "finished"]
+    assert [v["values"]["ppo.policy_lr"] for v in record["variants"]] == [3e-4, 3e-3]
+    for i, lr in enumerate(LRS):
+        cfg = yaml.safe_load((swept / str(i) / "config.yaml").read_text())
+        assert cfg["ppo"]["policy_lr"] == float(lr) and cfg["run_dir"] == str(swept / str(i))
+        assert cfg["num_seeds"] == 2
+        rows = _rows(swept / str(i))
+        assert [(r["iteration"], r["seed"]) for r in rows] == [
+            (it, s) for it in range(3, 7) for s in (0, 1)
+        ]
+        assert rows[-1]["env_steps"] == 512
+        assert (swept / str(i) / "tb" / "seed_1").is_dir()
+        assert sorted(int(p.name) for p in (swept / str(i) / "checkpoints").iterdir())[-1] == 6
+    # The variants are different runs: the policy lr reached the program.
+    kl = [np.array([r["ppo/approx_kl"] for r in _rows(swept / str(i))]) for i in (0, 1)]
+    assert np.all(kl[1] > 3 * kl[0])
+
+
+@pytest.mark.slow
+def test_variant_1_seed_1_is_the_single_run_of_its_values(swept, tmp_path):
+    cfg = train_lib.load_config(
+        [f"ppo.policy_lr={LRS[1]}", "seed=1", "method=ppo", "preset=smoke", *SMALL]
+    )
+    cfg = dataclasses.replace(cfg, run_dir=str(tmp_path / "single"))
+    train_lib.train(cfg, verbose=False)
+    single = _rows(tmp_path / "single")
+    lane = [r for r in _rows(swept / "1") if r["seed"] == 1]
+    assert [r["iteration"] for r in lane] == [r["iteration"] for r in single]
+    for key, (rtol, atol) in CLOSE.items():
+        got = np.array([r[key] for r in lane], dtype=float)
+        want = np.array([r[key] for r in single], dtype=float)
+        np.testing.assert_allclose(got, want, rtol=rtol, atol=atol, err_msg=key)
+        other = np.array([r[key] for r in _rows(swept / "0") if r["seed"] == 1], dtype=float)
+        if key != "episode_return":  # the policy lr changes the losses at once
+            assert not np.allclose(other, want, rtol=rtol, atol=atol), key
+
+
+@pytest.mark.slow
+def test_resume_of_the_whole_sweep_equals_the_uninterrupted_one(swept, tmp_path):
+    run_dir = tmp_path / "stopped"
+    args = [*SWEEP, *SMALL, f"run_dir={run_dir}"]
+    assert sweep.run(args, verbose=False, stop_after=4) == 128 + 15
+    record = json.loads((run_dir / "sweep.json").read_text())
+    assert [v["status"] for v in record["variants"]] == ["stopped at iteration 4"] * 2
+    assert max(r["iteration"] for r in _rows(run_dir / "0")) == 4
+    # `python -m amf_jax.train resume=RUN_DIR`: the whole sweep, no -m needed.
+    assert train_lib.main([f"resume={run_dir}", "progress=off"]) == 0
+    record = json.loads((run_dir / "sweep.json").read_text())
+    assert [v["status"] for v in record["variants"]] == ["finished"] * 2
+    for i in (0, 1):
+        assert _no_wall(_rows(run_dir / str(i))) == _no_wall(_rows(swept / str(i)))
