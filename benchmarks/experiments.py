@@ -31,6 +31,14 @@ import tarfile
 import time
 from pathlib import Path
 
+
+def _merge(overrides, extra) -> list[str]:
+    """`overrides` with each key that `extra` names replaced by extra's value."""
+    merged = {o.split("=", 1)[0]: o for o in overrides}
+    merged.update({o.split("=", 1)[0]: o for o in extra})
+    return list(merged.values())
+
+
 SEEDS = "num_seeds=10"
 # 488 iterations of 2048 steps (1M env steps to 0.06 %); with the 40 warm-up batches that is
 # 528 = 66 chunks of 8 (1,000,000 steps would make 529 iterations, a prime square: chunks of 1).
@@ -88,6 +96,58 @@ for _env in ("hopper", "walker2d"):
 # seeds' trajectories part; how far apart do ten seeds land?
 EXPERIMENTS["hopper_amf_cpu"] = EXPERIMENTS["hopper_amf"]
 
+# β grids (issue 19), one sweep per method and env: every β of BETA_GRID as a variant beside the
+# seeds in one program (`python -m amf_jax.train -m env.beta=...`), each variant its own run
+# directory `OUT/<sweep>/<i>/`. Selection protocol (App. D tuned β per method and env): the
+# grid runs on seeds 100-104 only; the β with the highest mean over those seeds of the final
+# return (each seed's last mean of 100 episodes) is chosen (`select_variant`), and the chosen β
+# alone is then run and reported on seeds 0-9 (the CHOSEN experiments), so no reported seed
+# took part in the choice.
+BETA_GRID = (0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
+SELECTION_SEEDS = ("seed=100", "num_seeds=5")
+SWEEPS: dict[str, tuple[str, ...]] = {
+    f"beta_{env}_{method}": (
+        "-m",
+        *_merge(PAPER, SELECTION_SEEDS),
+        f"env={env}",
+        f"method={method}",
+        "env.beta=" + ",".join(str(b) for b in BETA_GRID),
+    )
+    for env in ("hopper", "walker2d")
+    for method in ("surprise", "amf", "curiosity", "hashing", "disagreement")
+}
+# name -> (the β sweep it takes its β from, the experiment it reruns with that β on seeds 0-9)
+CHOSEN = {f"{name[5:]}_chosen_beta": (name, name[5:]) for name in SWEEPS}
+
+
+def select_variant(sweep_dir: Path) -> dict:
+    """The variant of a finished β sweep with the highest mean final return over its seeds
+    (ties: the first); its sweep.json record with `final_return` added. ValueError if a
+    variant is not finished."""
+    record = json.loads((sweep_dir / "sweep.json").read_text())
+    best = None
+    for var in record["variants"]:
+        if var["status"] != "finished":
+            raise ValueError(f"{sweep_dir}: variant {var['index']} is {var['status']}")
+        last: dict[int, float] = {}
+        for line in (sweep_dir / var["dir"] / "metrics.jsonl").read_text().splitlines():
+            row = json.loads(line)
+            if row.get("episode_return") is not None:
+                last[row["seed"]] = row["episode_return"]
+        score = sum(last.values()) / len(last) if last else float("-inf")
+        if best is None or score > best["final_return"]:
+            best = {**var, "final_return": score}
+    return best
+
+
+def overrides_of(name: str, out: Path) -> list[str]:
+    """The overrides of an experiment, a sweep, or a CHOSEN run (its β from its sweep in out)."""
+    if name in CHOSEN:
+        sweep, base = CHOSEN[name]
+        beta = select_variant(out / sweep)["values"]["env.beta"]
+        return _merge(EXPERIMENTS[base], [f"env.beta={beta}"])
+    return list({**EXPERIMENTS, **SWEEPS}[name])
+
 
 def _device() -> str:
     try:
@@ -100,13 +160,6 @@ def _device() -> str:
         return out.stdout.strip().splitlines()[0]
     except (OSError, subprocess.CalledProcessError, IndexError):
         return "cpu"
-
-
-def _merge(overrides, extra) -> list[str]:
-    """`overrides` with each key that `extra` names replaced by extra's value."""
-    merged = {o.split("=", 1)[0]: o for o in overrides}
-    merged.update({o.split("=", 1)[0]: o for o in extra})
-    return list(merged.values())
 
 
 def _stop(proc: subprocess.Popen, grace: float) -> None:
@@ -155,6 +208,8 @@ def _resumable(run_dir: Path) -> tuple[str, dict]:
     record = json.loads(wall.read_text()) if wall.exists() else {}
     if record.get("finished"):
         return "finished", record
+    if (run_dir / "sweep.json").exists():  # a sweep: `resume=` continues all its programs
+        return "resume", record
     return ("resume" if checkpoint.latest_step(run_dir) is not None else "fresh"), record
 
 
@@ -181,7 +236,7 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
                 overrides = [f"resume={run_dir}", "progress=lines", *extra]
             else:
                 overrides = _merge(
-                    EXPERIMENTS[name], [f"run_dir={run_dir}", "progress=lines", *extra]
+                    overrides_of(name, out), [f"run_dir={run_dir}", "progress=lines", *extra]
                 )
             cmd = [sys.executable, *program, *overrides]
             log = open(run_dir / "log.txt", "a" if state == "resume" else "w")
@@ -256,6 +311,7 @@ def pack(out: Path, tar_path: Path) -> None:
 
 
 IMPORTED = ("config.yaml", "wall.json", "run_info.json", "metrics.jsonl")
+SWEEP_FILE = "sweep.json"  # amf_jax.sweep.SWEEP_FILE (not imported: jax takes seconds)
 
 
 def _thin(text: str, every: int) -> str:
@@ -279,12 +335,23 @@ def _run_files(source: Path):
         for path in sorted(source.glob("*/*")):
             if path.name in IMPORTED and path.is_file() and (path.parent / "wall.json").exists():
                 yield path.parent.name, path.name, path.read_text()
+        # A sweep's variants, `source/sweep/<i>/file`, once the sweep has ended.
+        for path in sorted(source.glob("*/*/*")):
+            sweep = path.parent.parent
+            if path.name in IMPORTED and (sweep / "wall.json").exists():
+                yield f"{sweep.name}/{path.parent.name}", path.name, path.read_text()
+        for path in sorted(source.glob(f"*/{SWEEP_FILE}")):
+            if (path.parent / "wall.json").exists():
+                yield path.parent.name, path.name, path.read_text()
         return
     with tarfile.open(source) as tar:
         for member in tar.getmembers():
             parts = Path(member.name).parts
-            if len(parts) == 3 and parts[2] in IMPORTED and member.isfile():
-                yield parts[1], parts[2], tar.extractfile(member).read().decode()
+            name = parts[-1] if member.isfile() else ""
+            if len(parts) == 3 and (name in IMPORTED or name == SWEEP_FILE):
+                yield parts[1], name, tar.extractfile(member).read().decode()
+            elif len(parts) == 4 and name in IMPORTED:  # a sweep's variant
+                yield f"{parts[1]}/{parts[2]}", name, tar.extractfile(member).read().decode()
 
 
 def import_runs(source: Path, dest: Path, every: int) -> list[Path]:
@@ -338,12 +405,15 @@ def main(argv=None) -> int:
             print(run_dir)
         return 0
     if args.list:
-        for name, overrides in EXPERIMENTS.items():
+        for name, overrides in {**EXPERIMENTS, **SWEEPS}.items():
             print(f"{name:24s} {' '.join(overrides)}")
+        for name, (sweep, base) in CHOSEN.items():
+            print(f"{name:24s} {base}'s overrides with the env.beta that {sweep} selects")
         return 0
-    unknown = [n for n in args.names if n not in EXPERIMENTS]
+    known = {**EXPERIMENTS, **SWEEPS, **CHOSEN}
+    unknown = [n for n in args.names if n not in known]
     if unknown:
-        print(f"experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}", file=sys.stderr)
+        print(f"experiments: unknown {unknown}; choose from {list(known)}", file=sys.stderr)
         return 2
     out = Path(args.out)
     deadline = args.deadline

@@ -13,6 +13,12 @@ the section's reference run (its AMF run, but for the diagnostics); at the end, 
 length, the undelayed extrinsic reward per env step, the normalised intrinsic reward (means
 over seeds) and the learned α (mean ± σ); and the run's wall time and device.
 Text outside the markers is left alone.
+
+β grids (issue 19): the section `beta_<env>` between `<!-- table:beta_<env> -->` and
+`<!-- /table -->` gets, for each β sweep of that env (`experiments.SWEEPS`,
+`runs/<sweep>/<i>/`), one row per variant (its β, seeds, final return mean ± σ), the selected
+variant in bold, headed by the selection protocol (`SELECTION_PROTOCOL`); the chosen β's runs
+on seeds 0-9 (`experiments.CHOSEN`) follow in a table of their own, as the other sections'.
 """
 
 import argparse
@@ -61,6 +67,52 @@ SECTIONS = {
         "walker2d_amf",
     ),
 }
+
+
+BETA_ENVS = ("hopper", "walker2d")
+SELECTION_PROTOCOL = (
+    "Selection protocol: each β of the grid ({grid}) ran on seeds 100–104 as one sweep per "
+    "method (`python -m amf_jax.train -m env.beta=...`, every β a variant beside the seeds in "
+    "one program); the β with the highest mean over those seeds of the final return (each "
+    "seed's last mean of 100 episodes) is chosen (bold), and only the chosen β is run and "
+    "reported on seeds 0–9 (the `*_chosen_beta` runs below), so no reported seed took part in "
+    "the choice."
+)
+
+
+def sweep_table(sweeps: list[str], runs: Path) -> str:
+    """One row per variant of each β sweep present under `runs`, the selected one in bold."""
+    import experiments  # benchmarks/ is the script's directory
+
+    header = ["sweep", "variant", "β", "seeds", "env steps", "final return", "status"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for sweep in sweeps:
+        path = runs / sweep / "sweep.json"
+        if not path.exists():
+            continue
+        record = json.loads(path.read_text())
+        try:
+            chosen = experiments.select_variant(runs / sweep)["index"]
+        except ValueError:  # not finished: nothing selected yet
+            chosen = None
+        for var in record["variants"]:
+            run_dir = runs / sweep / var["dir"]
+            if not (run_dir / "metrics.jsonl").exists():
+                continue
+            _, rows_by_seed = plot_lib.load_run(run_dir)
+            mark = (lambda x: f"**{x}**") if var["index"] == chosen else str  # noqa: E731
+            cells = [
+                f"`{sweep}`",
+                str(var["index"]),
+                mark(f"{var['values']['env.beta']:g}"),
+                ", ".join(str(s) for s in rows_by_seed),
+                f"{reached(rows_by_seed):,}",
+                mark(_mean_std(returns_at(rows_by_seed))),
+                var["status"],
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    grid = ", ".join(f"{b:g}" for b in experiments.BETA_GRID)
+    return SELECTION_PROTOCOL.format(grid=grid) + "\n\n" + "\n".join(lines)
 
 
 def returns_at(rows_by_seed: dict, steps: int | None = None) -> np.ndarray:
@@ -195,8 +247,32 @@ def main(argv=None) -> int:
             print(f"report: REPORT.md has no marker for {section}", file=sys.stderr)
             continue
         text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
+    text = _sweep_sections(text, runs)
     report.write_text(text)
     return 0
+
+
+def _sweep_sections(text: str, runs: Path) -> str:
+    """REPORT.md with each `beta_<env>` table rewritten (the variants' rows) and the chosen
+    β's runs in `beta_<env>_chosen`; a section without its markers is named on stderr."""
+    import experiments
+
+    for env in BETA_ENVS:
+        sweeps = [n for n in experiments.SWEEPS if n.startswith(f"beta_{env}_")]
+        chosen = [n for n in experiments.CHOSEN if n.startswith(f"{env}_")]
+        tables = {
+            f"beta_{env}": sweep_table(sweeps, runs),
+            f"beta_{env}_chosen": section_table(chosen, None, runs),
+        }
+        for section, table in tables.items():
+            pattern = re.compile(
+                rf"(<!-- table:{section} -->\n).*?(<!-- /table -->)", flags=re.DOTALL
+            )
+            if not pattern.search(text):
+                print(f"report: REPORT.md has no marker for {section}", file=sys.stderr)
+                continue
+            text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
+    return text
 
 
 if __name__ == "__main__":

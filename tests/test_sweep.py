@@ -174,3 +174,56 @@ def test_resume_of_the_whole_sweep_equals_the_uninterrupted_one(swept, tmp_path)
     assert [v["status"] for v in record["variants"]] == ["finished"] * 2
     for i in (0, 1):
         assert _no_wall(_rows(run_dir / str(i))) == _no_wall(_rows(swept / str(i)))
+
+
+def _benchmarks():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    import experiments
+    import report
+
+    return experiments, report
+
+
+@pytest.mark.parametrize("name", ["beta_hopper_amf", "beta_walker2d_surprise"])
+def test_beta_sweeps_of_experiments_are_valid_sweeps(name, tmp_path):
+    experiments, _ = _benchmarks()
+    plan = sweep.plan([*experiments.SWEEPS[name], f"run_dir={tmp_path}"])
+    assert [c.env.beta for c in plan.configs] == list(experiments.BETA_GRID)
+    assert {(c.seed, c.num_seeds) for c in plan.configs} == {(100, 5)}  # selection seeds
+    assert len(plan.programs) == 1  # the whole grid in one program
+    # The chosen-β run reruns the experiment on seeds 0-9 with the selected β only.
+    assert experiments.CHOSEN[name[5:] + "_chosen_beta"] == (name, name[5:])
+
+
+def test_selection_picks_the_best_mean_final_return_and_the_table_marks_it(tmp_path):
+    experiments, report = _benchmarks()
+    finals = {0: (100.0, 300.0), 1: (250.0, 260.0), 2: (400.0, 0.0)}  # means 200, 255, 200
+    variants = []
+    for i, (a, b) in finals.items():
+        run_dir = tmp_path / "beta_hopper_amf" / str(i)
+        run_dir.mkdir(parents=True)
+        (run_dir / "config.yaml").write_text(yaml.safe_dump({"env": {"beta": 0.1 / (i + 1)}}))
+        rows = [
+            {"iteration": it, "seed": s, "env_steps": 128 * it, "episode_return": r * it / 2}
+            for it in (1, 2)
+            for s, r in ((100, a), (101, b))
+        ]
+        (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        variants.append(
+            {"index": i, "dir": str(i), "values": {"env.beta": 0.1 / (i + 1)}, "status": "finished"}
+        )
+    (tmp_path / "beta_hopper_amf" / "sweep.json").write_text(json.dumps({"variants": variants}))
+    best = experiments.select_variant(tmp_path / "beta_hopper_amf")
+    assert best["index"] == 1 and best["final_return"] == 255.0
+    table = report.sweep_table(["beta_hopper_amf"], tmp_path)
+    assert "seeds 100–104" in table and "0–9" in table
+    rows = [line for line in table.splitlines() if line.startswith("| `beta_hopper_amf`")]
+    assert len(rows) == 3
+    assert "**0.05**" in rows[1] and "**255 ± 5**" in rows[1] and "**" not in rows[0] + rows[2]
+    variants[2]["status"] = "stopped at iteration 1"
+    (tmp_path / "beta_hopper_amf" / "sweep.json").write_text(json.dumps({"variants": variants}))
+    with pytest.raises(ValueError, match="variant 2"):
+        experiments.select_variant(tmp_path / "beta_hopper_amf")

@@ -1,0 +1,221 @@
+"""How a sweep's cost grows with its lanes (variants x seeds in one program), issue 19.
+
+    python benchmarks/sweep_scaling.py --lanes 10 40 100 \
+        --out benchmarks/results/sweep_scaling_gpu.json
+    python benchmarks/sweep_scaling.py --lanes 2 4 --seeds 2 --preset smoke \
+        --override replay_capacity=1100000 --out benchmarks/results/sweep_scaling_cpu.json
+
+Hopper AMF (`preset=paper` unless --preset), L lanes = L/seeds variants of env.beta (a log grid
+from 0.02 down) x --seeds seeds, built by amf_jax.sweep exactly as `python -m amf_jax.train -m
+env.beta=...` builds them. Each L runs in a fresh subprocess (so the peak device memory is its
+own): the chunk program of the CLI is compiled, the replay warm-up (`warmup_batches=2` here:
+the phases' cost does not depend on how full the buffer is) and one chunk of --iters training
+iterations run untimed, then --repeats chunks of --iters iterations are timed. Then each phase
+(rollout, model phase, PPO + meta = trainer.phases) is jitted alone over the same lanes, with
+the state donated as the chunk program donates it, and timed (median of --repeats).
+
+Per L the JSON holds: seconds per iteration (median chunk / iters), env steps/s over all lanes,
+the phases' seconds, compile seconds, peak device memory (`memory_stats()["peak_bytes_in_use"]`
+where the backend has it; the CPU has not), and the compiled chunk's `memory_analysis()`:
+argument, output, alias (donated) and temp bytes against the replay buffers' bytes. A temp
+size below one lane's buffer means no buffer is copied per iteration; alias = argument means
+the whole state, buffers included, is updated in place.
+"""
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BETAS = (0.02, 0.01, 0.005, 0.002, 0.001, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5, 5e-6)
+
+
+def _beta_grid(n: int) -> list[float]:
+    """n values of env.beta: the log grid above, then finer halvings if n is larger."""
+    out = list(BETAS[:n])
+    while len(out) < n:
+        out.append(out[-1] / 2)
+    return out
+
+
+def _timed(fn, repeats: int) -> float:
+    import jax
+
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def _memory(compiled) -> dict:
+    try:
+        m = compiled.memory_analysis()
+    except Exception as err:  # not every backend implements it
+        return {"error": repr(err)}
+    names = ("argument_size_in_bytes", "output_size_in_bytes", "alias_size_in_bytes")
+    names += ("temp_size_in_bytes", "generated_code_size_in_bytes")
+    return {n: int(getattr(m, n)) for n in names if hasattr(m, n)}
+
+
+def _phase_times(lanes, state, repeats: int) -> tuple[dict, object]:
+    """Each phase over the lanes, state donated; -> ({phase: s}, the state after them)."""
+    import jax
+    import numpy as np
+
+    keys = np.asarray(lanes.keys)
+    model = jax.jit(lanes.phase("model"), donate_argnums=0)
+    rollout = jax.jit(lanes.phase("rollout"), donate_argnums=0)
+    learn = jax.jit(lanes.phase("learn"), donate_argnums=0)
+    holder = {"state": state}
+
+    def run_model():
+        holder["state"], m = model(holder["state"], keys)
+        return m
+
+    def run_rollout():
+        holder["state"], holder["traj"] = rollout(holder["state"], keys)
+        return holder["traj"].reward
+
+    def run_learn():
+        holder["state"], m = learn(holder["state"], holder["traj"], keys)
+        return m
+
+    out, compile_s = {}, {}
+    for name, fn in (("model", run_model), ("rollout", run_rollout), ("ppo_meta", run_learn)):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())  # compile and a first run
+        compile_s[name] = time.perf_counter() - t
+        out[name] = _timed(fn, repeats)
+    return {"run_s": out, "compile_and_first_run_s": compile_s}, holder["state"]
+
+
+def measure(lanes_n: int, seeds: int, preset: str, overrides: list[str], iters: int, repeats):
+    """One L, in this process. -> the JSON record."""
+    import jax
+    import numpy as np
+
+    from amf_jax import sweep
+    from amf_jax import train as train_lib
+
+    if lanes_n % seeds:
+        raise SystemExit(f"--lanes {lanes_n} is not a multiple of --seeds {seeds}")
+    betas = ",".join(repr(b) for b in _beta_grid(lanes_n // seeds))
+    argv = ["-m", "env=hopper", "method=amf", f"preset={preset}", f"num_seeds={seeds}"]
+    argv += ["warmup_batches=2", f"env.beta={betas}", "run_dir=/tmp/sweep_scaling", *overrides]
+    plan = sweep.plan(argv)
+    cfg = plan.configs[0]
+    t0 = time.perf_counter()
+    lanes = sweep.make_lanes(plan.configs, ["env.beta"])
+    state = jax.jit(lanes.init)(lanes.keys)
+    program = train_lib.make_chunk_program(lanes.as_trainer, max(iters, cfg.warmup_batches))
+    compiled = jax.jit(program, donate_argnums=0).lower(state, np.int32(iters)).compile()
+    compile_s = time.perf_counter() - t0
+    state, _ = compiled(state, np.int32(cfg.warmup_batches))  # the replay warm-up
+    state, _ = jax.block_until_ready(compiled(state, np.int32(iters)))  # untimed first chunk
+    holder = {"state": state}
+
+    def chunk():
+        holder["state"], m = compiled(holder["state"], np.int32(iters))
+        return m
+
+    chunk_s = _timed(chunk, repeats)
+    phases, _ = _phase_times(lanes, holder["state"], repeats)
+    device = jax.devices()[0]
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    replay = jax.eval_shape(lanes.init, lanes.keys).replay
+    per_lane_replay = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(replay)) // lanes_n
+    iteration_s = chunk_s / iters
+    return {
+        "device": str(device.device_kind),
+        "platform": device.platform,
+        "jax": jax.__version__,
+        "lanes": lanes_n,
+        "variants": lanes_n // seeds,
+        "seeds": seeds,
+        "env.beta": _beta_grid(lanes_n // seeds),
+        "batch_size": cfg.batch_size,
+        "iteration_s": iteration_s,
+        "env_steps_per_s_all_lanes": lanes_n * cfg.batch_size / iteration_s,
+        "compile_s": compile_s,
+        "phases": phases,
+        "peak_bytes_in_use": (stats or {}).get("peak_bytes_in_use"),
+        "chunk_memory_analysis": _memory(compiled),
+        "replay_bytes_per_lane": per_lane_replay,
+        "replay_bytes_all_lanes": per_lane_replay * lanes_n,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lanes", type=int, nargs="+", default=[10, 40, 100])
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per variant")
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--override", nargs="*", default=[], help="more config overrides")
+    parser.add_argument("--iters", type=int, default=3, help="training iterations per chunk")
+    parser.add_argument("--repeats", type=int, default=3, help="timed chunks (median)")
+    parser.add_argument("--out", default="")
+    parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # a child run
+    args = parser.parse_args(argv)
+    if args.one:
+        record = measure(
+            args.lanes[0], args.seeds, args.preset, args.override, args.iters, args.repeats
+        )
+        print("RESULT " + json.dumps(record), flush=True)
+        return 0
+    results = []
+    for n in args.lanes:
+        cmd = [sys.executable, __file__, "--one", "--lanes", str(n), "--seeds", str(args.seeds)]
+        cmd += ["--preset", args.preset, "--iters", str(args.iters)]
+        cmd += ["--repeats", str(args.repeats), "--override", *args.override]
+        t = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+        if proc.returncode or not lines:
+            print(proc.stderr[-3000:], file=sys.stderr)
+            results.append({"lanes": n, "error": proc.stderr.strip().splitlines()[-1:]})
+            continue
+        record = json.loads(lines[-1][len("RESULT ") :])
+        record["wall_s"] = time.perf_counter() - t
+        results.append(record)
+        ph = record["phases"]["run_s"]
+        print(
+            f"L={n:4d}  {record['iteration_s'] * 1e3:8.1f} ms/it  "
+            f"{record['env_steps_per_s_all_lanes']:9.0f} env steps/s  rollout "
+            f"{ph['rollout'] * 1e3:.1f} ms  model {ph['model'] * 1e3:.1f} ms  ppo+meta "
+            f"{ph['ppo_meta'] * 1e3:.1f} ms  peak {record['peak_bytes_in_use']}  "
+            f"temp {record['chunk_memory_analysis'].get('temp_size_in_bytes')}",
+            flush=True,
+        )
+    ok = [r for r in results if "iteration_s" in r]
+    summary = {}
+    if len(ok) >= 2:
+        summary["time_ratio_largest_vs_smallest"] = ok[-1]["iteration_s"] / ok[0]["iteration_s"]
+        summary["lanes_ratio"] = ok[-1]["lanes"] / ok[0]["lanes"]
+    record = {
+        "command": "python " + " ".join([sys.argv[0], *(argv or sys.argv[1:])]),
+        "device": ok[0]["device"] if ok else None,
+        "platform": ok[0]["platform"] if ok else None,
+        "jax": ok[0]["jax"] if ok else None,
+        "env": "hopper",
+        "method": "amf",
+        "preset": args.preset,
+        "overrides": args.override,
+        "iters_per_chunk": args.iters,
+        "repeats": args.repeats,
+        "results": results,
+        "summary": summary,
+    }
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(record, indent=1) + "\n")
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
