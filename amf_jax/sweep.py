@@ -287,8 +287,9 @@ def _resume_plan(argv: list[str]) -> tuple[Plan, list[str]]:
     record = json.loads((run_dir / SWEEP_FILE).read_text())
     host = [a for a in items if not a.startswith("resume=")]
     configs = []
-    for var in record["variants"]:
-        configs.append(train_lib.load_config([f"resume={run_dir / var['dir']}", *host]))
+    for var in record["variants"]:  # each config.yaml was written when the sweep started
+        cfg = train_lib.load_config([f"resume={run_dir / var['dir']}", *host])
+        configs.append(dataclasses.replace(cfg, run_dir=str(run_dir / var["dir"]), resume=""))
     return Plan(run_dir, record["programs"], record["variants"], configs), record["argv"]
 
 
@@ -298,11 +299,13 @@ def run(argv: list[str], verbose: bool = True, stop_after: int | None = None) ->
     stop_after: stop as on SIGTERM (checkpoints, exit 128 + 15) once a chunk reaches this
     iteration; for tests of resume.
     """
-    if any(a.startswith("resume=") and a != "resume=" for a in argv):
+    resuming = any(a.startswith("resume=") and a != "resume=" for a in argv)
+    if resuming:
         plan_, first_argv = _resume_plan(argv)
     else:
         plan_, first_argv = plan(argv), argv
-        plan_.run_dir.mkdir(parents=True, exist_ok=True)
+        for cfg in plan_.configs:  # every variant's config.yaml at once: a resume reads them
+            _write_config(cfg)
     run_dir = plan_.run_dir
     _write_sweep(run_dir, first_argv, plan_)
     rc = 0
@@ -319,7 +322,7 @@ def run(argv: list[str], verbose: bool = True, stop_after: int | None = None) ->
             f" {k}={v}" for k, v in prog["keys"].items()
         )
         try:
-            _run_program(plan_, active, label, verbose, stop_after)
+            _run_program(plan_, active, label, verbose, stop_after, resuming)
         except train_lib.Interrupted as err:
             _write_sweep(run_dir, first_argv, plan_)
             print(f"amf_jax.train: {err}", file=sys.stderr)
@@ -353,23 +356,25 @@ class Lanes(NamedTuple):
     init(keys) -> state with leaves [V, S, ...] ([V, ...] for one seed); keys: [V, S, 2].
     iteration(state) -> (state, metrics [V, S, ...]), the lanes' shared warm-up test taken
     outside the vmaps. phase(name) -> the trainer phase `name` ("model", "rollout", "learn")
-    over the lanes, its per-lane args batched like the state. trainer: the first variant's,
-    concrete (shapes, total_iterations); as_trainer: a Trainer whose `iteration` is the lanes',
-    for train.make_chunk_program.
+    over the lanes, its per-lane args batched like the state. These hold the swept values as
+    constants. init_with(values, keys) and program(max_length) -> `(state, n, values) ->
+    (state, metrics [max_length, V, S, ...])`, train.make_chunk_program over the lanes, take
+    them as arguments instead, so sweeps of other values of the same keys reuse the compiled
+    program. trainer: the first variant's, concrete (shapes, total_iterations).
     """
 
     init: object
     iteration: object
     phase: object
+    init_with: object
+    program: object
     keys: np.ndarray
     values: dict
     trainer: trainer_lib.Trainer
-    as_trainer: trainer_lib.Trainer
 
 
 def make_lanes(cfgs: list, swept: list[str]) -> Lanes:
-    """The lanes of the variants `cfgs` (validated configs that differ only in `swept`); the
-    swept values are constants of the program, one per variant."""
+    """The lanes of the variants `cfgs` (validated configs that differ only in `swept`)."""
     base = dataclasses.replace(cfgs[0], resume="")
     num_v, num_s = len(cfgs), base.num_seeds
     dtype = jnp.zeros(()).dtype  # JAX's default float, as the configs' Python floats become
@@ -377,11 +382,12 @@ def make_lanes(cfgs: list, swept: list[str]) -> Lanes:
     seeds = base.seed + np.arange(num_s)
     one = jax.vmap(jax.random.PRNGKey)(seeds) if num_s > 1 else jax.random.PRNGKey(base.seed)
     keys = np.stack([np.asarray(one)] * num_v)
+    trainer = trainer_lib.make_trainer(base)
 
-    def init(keys):
+    def init_with(values, keys):
         return _over_lanes(base, num_s, lambda t, k: t.init(k))(values, keys)
 
-    def iteration(state, warm=None):
+    def iteration_with(values, state, warm=None):
         if warm is None:  # all lanes share the iteration count: one unbatched warm-up test
             warm = state.iteration.reshape(-1)[0] < base.warmup_batches
         return _over_lanes(base, num_s, lambda t, x: t.iteration(x, warm))(values, state)
@@ -393,10 +399,26 @@ def make_lanes(cfgs: list, swept: list[str]) -> Lanes:
 
         return run
 
-    trainer = trainer_lib.make_trainer(base)
-    lanes_cfg = dataclasses.replace(base, num_seeds=1)  # the lanes' vmaps are in `iteration`
-    as_trainer = trainer._replace(iteration=iteration, config=lanes_cfg)
-    return Lanes(init, iteration, phase, keys, values, trainer, as_trainer)
+    def program(max_length: int):
+        lanes_cfg = dataclasses.replace(base, num_seeds=1)  # the lanes' vmaps are inside
+
+        def run(state, n, values):
+            step = lambda s, warm=None: iteration_with(values, s, warm)  # noqa: E731
+            as_trainer = trainer._replace(iteration=step, config=lanes_cfg)
+            return train_lib.make_chunk_program(as_trainer, max_length)(state, n)
+
+        return run
+
+    return Lanes(
+        init=lambda keys: init_with(values, keys),
+        iteration=lambda state, warm=None: iteration_with(values, state, warm),
+        phase=phase,
+        init_with=init_with,
+        program=program,
+        keys=keys,
+        values=values,
+        trainer=trainer,
+    )
 
 
 def _slice(tree, v: int):
@@ -425,8 +447,7 @@ def _open(cfg, like) -> tuple[object, int, int | None]:
         for name in (checkpoint.CHECKPOINT_DIR, "tb"):
             shutil.rmtree(run_dir / name, ignore_errors=True)
         metrics.unlink(missing_ok=True)
-        fresh = config_lib.to_dict(dataclasses.replace(cfg, resume=""))
-        (run_dir / "config.yaml").write_text(yaml.safe_dump(fresh, sort_keys=False))
+        _write_config(cfg)
         train_lib._write_run_info(run_dir, None)
         return None, 0, None
     step = checkpoint.latest_step(run_dir)
@@ -439,6 +460,13 @@ def _open(cfg, like) -> tuple[object, int, int | None]:
     return host, done, int(record["env_steps"]) + 1
 
 
+def _write_config(cfg) -> None:
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fresh = config_lib.to_dict(dataclasses.replace(cfg, resume=""))
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(fresh, sort_keys=False))
+
+
 def _start(lanes: Lanes, cfgs: list) -> tuple[object, int, list]:
     """The lanes' first state: init, or the variants' checkpoints stacked on the variant axis
     (all at one iteration). -> (host state, iteration, purge steps)."""
@@ -446,7 +474,8 @@ def _start(lanes: Lanes, cfgs: list) -> tuple[object, int, list]:
     like = jax.eval_shape(single, jnp.asarray(lanes.keys[0]))
     opened = [_open(cfg, like) for cfg in cfgs]
     if not cfgs[0].resume:
-        return jax.device_get(jax.jit(lanes.init)(lanes.keys)), 0, [None] * len(cfgs)
+        host = jax.jit(lanes.init_with)(lanes.values, lanes.keys)
+        return jax.device_get(host), 0, [None] * len(cfgs)
     done = {d for _, d, _ in opened}
     if len(done) != 1:
         raise config_lib.ConfigError(
@@ -464,14 +493,27 @@ def _compile(lanes: Lanes, state, base, max_chunk: int):
     placed = parallel.jit_shardings(state, base.num_devices, env_axis)
     if placed:  # the iteration count n: replicated, as the metrics
         placed["in_shardings"] = (*placed["in_shardings"], placed["out_shardings"][1])
-    program = train_lib.make_chunk_program(lanes.as_trainer, max_chunk)
-    jitted = jax.jit(program, donate_argnums=0, **placed)
-    return state, jitted.lower(state, np.int32(max_chunk)).compile()
+    if placed:  # the swept values: replicated
+        placed["in_shardings"] = (*placed["in_shardings"], placed["out_shardings"][1])
+    jitted = jax.jit(lanes.program(max_chunk), donate_argnums=0, **placed)
+    return state, jitted.lower(state, np.int32(max_chunk), lanes.values).compile()
 
 
-def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_after):
+def _resumes(cfgs: list) -> bool:
+    """Whether a program of a resumed sweep continues (all its variants have a checkpoint)
+    or starts afresh (none has: it had not started); ConfigError if only some have."""
+    have = [checkpoint.latest_step(c.run_dir) is not None for c in cfgs]
+    if any(have) and not all(have):
+        missing = [c.run_dir for c, h in zip(cfgs, have, strict=True) if not h]
+        raise config_lib.ConfigError("resume", f"no checkpoint in {', '.join(missing)}")
+    return all(have)
+
+
+def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_after, resuming):
     """One program of the sweep: the variants `members` (records of plan_) as lanes."""
     cfgs = [plan_.configs[v["index"]] for v in members]
+    if resuming and _resumes(cfgs):
+        cfgs = [dataclasses.replace(c, resume=c.run_dir) for c in cfgs]
     base = cfgs[0]
     t0 = time.perf_counter()
     lanes = make_lanes(cfgs, [k.lstrip("+") for k in members[0]["values"]])
@@ -502,7 +544,9 @@ def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_aft
     seeds = base.seed + np.arange(num_s)
     sinks = _Sinks(dirs, base.keep_checkpoints, seeds, purge)
     try:
-        _loop(base, compiled, state, done, compile_s, members, sinks, show, stop_after, plan_)
+        step = lambda state, n: compiled(state, n, lanes.values)  # noqa: E731
+        ctx = _Context(base, compile_s, members, sinks, show, stop_after, plan_.run_dir)
+        _loop(ctx, step, state, done)
     finally:
         show.close()
         sinks.close()
@@ -529,9 +573,20 @@ class _Sinks:
             sink.close()
 
 
-def _loop(base, compiled, state, done, compile_s, members, sinks, show, stop_after, plan_):
+class _Context(NamedTuple):
+    base: config_lib.TrainConfig
+    compile_s: float
+    members: list[dict]
+    sinks: _Sinks
+    show: "_Progress"
+    stop_after: int | None
+    run_dir: Path
+
+
+def _loop(ctx: _Context, step, state, done: int) -> None:
     """Chunks until the end, a signal or `stop_after`; per variant between chunks: its rows,
     the NaN/Inf check (a bad variant stops being logged) and its checkpoint."""
+    base, compile_s, members, sinks, show, stop_after = ctx[:6]
     total = base.warmup_batches + base.num_iterations
     num_s, seeds = base.num_seeds, base.seed + np.arange(base.num_seeds)
     alive, saved, since, last_save = [True] * len(members), done, 0, time.monotonic()
@@ -539,7 +594,7 @@ def _loop(base, compiled, state, done, compile_s, members, sinks, show, stop_aft
         while done < total and signals.received is None:
             n = train_lib.chunk_size(done, total, base.warmup_batches, base.log_every)
             t = time.perf_counter()
-            state, metrics = compiled(state, np.int32(n))
+            state, metrics = step(state, np.int32(n))
             metrics = jax.device_get(metrics)
             wall = time.perf_counter() - t
             done, since = done + n, since + 1
@@ -576,8 +631,8 @@ def _loop(base, compiled, state, done, compile_s, members, sinks, show, stop_aft
             name = signal.Signals(signals.received).name
             raise train_lib.Interrupted(
                 signals.received,
-                f"{name}: checkpoints at iteration {saved} in {plan_.run_dir}/<i>; continue "
-                f"with python -m amf_jax.train resume={plan_.run_dir}",
+                f"{name}: checkpoints at iteration {saved} in {ctx.run_dir}/<i>; continue "
+                f"with python -m amf_jax.train resume={ctx.run_dir}",
             )
 
 

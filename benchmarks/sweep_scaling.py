@@ -8,11 +8,12 @@
 Hopper AMF (`preset=paper` unless --preset), L lanes = L/seeds variants of env.beta (a log grid
 from 0.02 down) x --seeds seeds, built by amf_jax.sweep exactly as `python -m amf_jax.train -m
 env.beta=...` builds them. Each L runs in a fresh subprocess (so the peak device memory is its
-own): the chunk program of the CLI is compiled, the replay warm-up (`warmup_batches=2` here:
-the phases' cost does not depend on how full the buffer is) and one chunk of --iters training
-iterations run untimed, then --repeats chunks of --iters iterations are timed. Then each phase
-(rollout, model phase, PPO + meta = trainer.phases) is jitted alone over the same lanes, with
-the state donated as the chunk program donates it, and timed (median of --repeats).
+own). The CLI's chunk program (train.make_chunk_program over the lanes) and each phase alone
+(model phase, rollout, PPO + meta = trainer.phases, over the same lanes, the state donated as
+the chunk program donates it) are traced, then compiled on threads at once. The replay warm-up
+(`warmup_batches` = --iters here: the phases' cost does not depend on how full the buffer is)
+and one chunk of --iters training iterations run untimed; then --repeats chunks are timed, and
+each phase --repeats times (medians). --no-phases skips the split (three compiles fewer).
 
 Per L the JSON holds: seconds per iteration (median chunk / iters), env steps/s over all lanes,
 the phases' seconds, compile seconds, peak device memory (`memory_stats()["peak_bytes_in_use"]`
@@ -23,7 +24,9 @@ the whole state, buffers included, is updated in place.
 """
 
 import argparse
+import concurrent.futures
 import json
+import re
 import statistics
 import subprocess
 import sys
@@ -62,73 +65,106 @@ def _memory(compiled) -> dict:
     return {n: int(getattr(m, n)) for n in names if hasattr(m, n)}
 
 
-def _phase_times(lanes, state, repeats: int) -> tuple[dict, object]:
-    """Each phase over the lanes, state donated; -> ({phase: s}, the state after them)."""
+def _compile_all(lanes, state, iters: int, phases: bool) -> tuple[dict, float]:
+    """The chunk program of the CLI (sweep.Lanes.program: train.make_chunk_program over the
+    lanes) and, with
+    `phases`, each phase alone, all with the state donated; traced one after another, then
+    compiled on threads at once (XLA compiles outside the GIL). -> ({name: compiled}, s)."""
     import jax
     import numpy as np
 
+    t = time.perf_counter()
     keys = np.asarray(lanes.keys)
-    model = jax.jit(lanes.phase("model"), donate_argnums=0)
-    rollout = jax.jit(lanes.phase("rollout"), donate_argnums=0)
-    learn = jax.jit(lanes.phase("learn"), donate_argnums=0)
+    program = jax.jit(lanes.program(iters), donate_argnums=0)
+    lowered = {"chunk": program.lower(state, np.int32(iters), lanes.values)}
+    if phases:
+        for name in ("model", "rollout"):
+            lowered[name] = jax.jit(lanes.phase(name), donate_argnums=0).lower(state, keys)
+        traj = jax.eval_shape(lanes.phase("rollout"), state, keys)[1]
+        learn = jax.jit(lanes.phase("learn"), donate_argnums=0)
+        lowered["ppo_meta"] = learn.lower(state, traj, keys)
+    with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
+        compiled = dict(
+            zip(lowered, pool.map(lambda low: low.compile(), lowered.values()), strict=True)
+        )
+    return compiled, time.perf_counter() - t
+
+
+def _replay_copies(compiled, replay) -> dict:
+    """Copies of replay-buffer-shaped arrays in the optimised program: {shape: count}. Zero
+    means the buffers are carried and written in place (scatter / dynamic-update-slice on the
+    donated input), not copied per iteration."""
+    text = compiled.as_text()
+    out = {}
+    import jax
+
+    for leaf in jax.tree.leaves(replay):
+        if leaf.ndim < 2:
+            continue
+        shape = f"{leaf.dtype.name.replace('float', 'f')}[{','.join(map(str, leaf.shape))}]"
+        hits = re.findall(rf"= {re.escape(shape)}{{[0-9,]*}} copy(?:-start)?\(", text)
+        out[shape] = len(hits)
+    return out
+
+
+def _phase_times(compiled: dict, keys, state, repeats: int) -> dict:
+    """Seconds of each phase over the lanes (median of `repeats`), the state donated and
+    passed on from phase to phase as the iteration does."""
     holder = {"state": state}
 
-    def run_model():
-        holder["state"], m = model(holder["state"], keys)
+    def model():
+        holder["state"], m = compiled["model"](holder["state"], keys)
         return m
 
-    def run_rollout():
-        holder["state"], holder["traj"] = rollout(holder["state"], keys)
+    def rollout():
+        holder["state"], holder["traj"] = compiled["rollout"](holder["state"], keys)
         return holder["traj"].reward
 
-    def run_learn():
-        holder["state"], m = learn(holder["state"], holder["traj"], keys)
+    def ppo_meta():
+        holder["state"], m = compiled["ppo_meta"](holder["state"], holder["traj"], keys)
         return m
 
-    out, compile_s = {}, {}
-    for name, fn in (("model", run_model), ("rollout", run_rollout), ("ppo_meta", run_learn)):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())  # compile and a first run
-        compile_s[name] = time.perf_counter() - t
-        out[name] = _timed(fn, repeats)
-    return {"run_s": out, "compile_and_first_run_s": compile_s}, holder["state"]
+    for fn in (model, rollout, ppo_meta):  # a first run of each, untimed
+        fn()
+    return {fn.__name__: _timed(fn, repeats) for fn in (model, rollout, ppo_meta)}
 
 
-def measure(lanes_n: int, seeds: int, preset: str, overrides: list[str], iters: int, repeats):
+def measure(lanes_n: int, seeds: int, preset: str, overrides: list[str], iters: int, args):
     """One L, in this process. -> the JSON record."""
     import jax
     import numpy as np
 
     from amf_jax import sweep
-    from amf_jax import train as train_lib
 
     if lanes_n % seeds:
         raise SystemExit(f"--lanes {lanes_n} is not a multiple of --seeds {seeds}")
     betas = ",".join(repr(b) for b in _beta_grid(lanes_n // seeds))
     argv = ["-m", "env=hopper", "method=amf", f"preset={preset}", f"num_seeds={seeds}"]
-    argv += ["warmup_batches=2", f"env.beta={betas}", "run_dir=/tmp/sweep_scaling", *overrides]
-    plan = sweep.plan(argv)
+    argv += [f"warmup_batches={iters}", f"env.beta={betas}", "run_dir=/tmp/sweep_scaling"]
+    plan = sweep.plan([*argv, *overrides])
     cfg = plan.configs[0]
     t0 = time.perf_counter()
     lanes = sweep.make_lanes(plan.configs, ["env.beta"])
     state = jax.jit(lanes.init)(lanes.keys)
-    program = train_lib.make_chunk_program(lanes.as_trainer, max(iters, cfg.warmup_batches))
-    compiled = jax.jit(program, donate_argnums=0).lower(state, np.int32(iters)).compile()
-    compile_s = time.perf_counter() - t0
-    state, _ = compiled(state, np.int32(cfg.warmup_batches))  # the replay warm-up
-    state, _ = jax.block_until_ready(compiled(state, np.int32(iters)))  # untimed first chunk
+    replay = jax.eval_shape(lambda s: s.replay, state)
+    replay_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(replay)) // lanes_n
+    compiled, compile_s = _compile_all(lanes, state, iters, not args.no_phases)
+    trace_s = time.perf_counter() - t0 - compile_s
+    chunk = lambda s, n: compiled["chunk"](s, n, lanes.values)  # noqa: E731
+    state, _ = chunk(state, np.int32(iters))  # the replay warm-up (warmup_batches = iters)
+    state, _ = jax.block_until_ready(chunk(state, np.int32(iters)))  # untimed first chunk
     holder = {"state": state}
 
-    def chunk():
-        holder["state"], m = compiled(holder["state"], np.int32(iters))
+    def run_chunk():
+        holder["state"], m = chunk(holder["state"], np.int32(iters))
         return m
 
-    chunk_s = _timed(chunk, repeats)
-    phases, _ = _phase_times(lanes, holder["state"], repeats)
+    chunk_s = _timed(run_chunk, args.repeats)
+    phases = {}
+    if not args.no_phases:
+        phases = _phase_times(compiled, np.asarray(lanes.keys), holder["state"], args.repeats)
     device = jax.devices()[0]
     stats = device.memory_stats() if hasattr(device, "memory_stats") else None
-    replay = jax.eval_shape(lanes.init, lanes.keys).replay
-    per_lane_replay = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(replay)) // lanes_n
     iteration_s = chunk_s / iters
     return {
         "device": str(device.device_kind),
@@ -141,12 +177,14 @@ def measure(lanes_n: int, seeds: int, preset: str, overrides: list[str], iters: 
         "batch_size": cfg.batch_size,
         "iteration_s": iteration_s,
         "env_steps_per_s_all_lanes": lanes_n * cfg.batch_size / iteration_s,
+        "phases_s": phases,
+        "trace_s": trace_s,
         "compile_s": compile_s,
-        "phases": phases,
         "peak_bytes_in_use": (stats or {}).get("peak_bytes_in_use"),
-        "chunk_memory_analysis": _memory(compiled),
-        "replay_bytes_per_lane": per_lane_replay,
-        "replay_bytes_all_lanes": per_lane_replay * lanes_n,
+        "chunk_memory_analysis": _memory(compiled["chunk"]),
+        "chunk_replay_shaped_copies": _replay_copies(compiled["chunk"], replay),
+        "replay_bytes_per_lane": replay_bytes,
+        "replay_bytes_all_lanes": replay_bytes * lanes_n,
     }
 
 
@@ -158,13 +196,12 @@ def main(argv=None) -> int:
     parser.add_argument("--override", nargs="*", default=[], help="more config overrides")
     parser.add_argument("--iters", type=int, default=3, help="training iterations per chunk")
     parser.add_argument("--repeats", type=int, default=3, help="timed chunks (median)")
+    parser.add_argument("--no-phases", action="store_true", help="skip the phase split")
     parser.add_argument("--out", default="")
     parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # a child run
     args = parser.parse_args(argv)
     if args.one:
-        record = measure(
-            args.lanes[0], args.seeds, args.preset, args.override, args.iters, args.repeats
-        )
+        record = measure(args.lanes[0], args.seeds, args.preset, args.override, args.iters, args)
         print("RESULT " + json.dumps(record), flush=True)
         return 0
     results = []
@@ -172,6 +209,7 @@ def main(argv=None) -> int:
         cmd = [sys.executable, __file__, "--one", "--lanes", str(n), "--seeds", str(args.seeds)]
         cmd += ["--preset", args.preset, "--iters", str(args.iters)]
         cmd += ["--repeats", str(args.repeats), "--override", *args.override]
+        cmd += ["--no-phases"] if args.no_phases else []
         t = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True)
         lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
@@ -182,13 +220,13 @@ def main(argv=None) -> int:
         record = json.loads(lines[-1][len("RESULT ") :])
         record["wall_s"] = time.perf_counter() - t
         results.append(record)
-        ph = record["phases"]["run_s"]
+        split = "  ".join(f"{k} {v * 1e3:.1f} ms" for k, v in record["phases_s"].items())
         print(
             f"L={n:4d}  {record['iteration_s'] * 1e3:8.1f} ms/it  "
-            f"{record['env_steps_per_s_all_lanes']:9.0f} env steps/s  rollout "
-            f"{ph['rollout'] * 1e3:.1f} ms  model {ph['model'] * 1e3:.1f} ms  ppo+meta "
-            f"{ph['ppo_meta'] * 1e3:.1f} ms  peak {record['peak_bytes_in_use']}  "
-            f"temp {record['chunk_memory_analysis'].get('temp_size_in_bytes')}",
+            f"{record['env_steps_per_s_all_lanes']:9.0f} env steps/s  {split}  compile "
+            f"{record['compile_s']:.0f} s  peak {record['peak_bytes_in_use']}  temp "
+            f"{record['chunk_memory_analysis'].get('temp_size_in_bytes')}  replay "
+            f"{record['replay_bytes_all_lanes']}",
             flush=True,
         )
     ok = [r for r in results if "iteration_s" in r]

@@ -227,3 +227,17 @@ def test_selection_picks_the_best_mean_final_return_and_the_table_marks_it(tmp_p
     (tmp_path / "beta_hopper_amf" / "sweep.json").write_text(json.dumps({"variants": variants}))
     with pytest.raises(ValueError, match="variant 2"):
         experiments.select_variant(tmp_path / "beta_hopper_amf")
+
+
+@pytest.mark.slow
+def test_a_diverging_variant_stops_alone_and_the_sweep_exits_3(swept, tmp_path, capsys):
+    """policy_lr = 1e30 turns variant 1 non-finite in its first training chunk; variant 0 (the
+    fixture's variant 0, same program: the values are arguments) runs on unchanged."""
+    run_dir = tmp_path / "nan"
+    args = ["-m", "ppo.policy_lr=0.0003,1e30", *SWEEP[2:], *SMALL, f"run_dir={run_dir}"]
+    assert sweep.run(args, verbose=False) == 3
+    assert "variant 1: non-finite" in capsys.readouterr().err
+    status = [v["status"] for v in json.loads((run_dir / "sweep.json").read_text())["variants"]]
+    assert status[0] == "finished" and status[1].startswith("non-finite")
+    assert _no_wall(_rows(run_dir / "0")) == _no_wall(_rows(swept / "0"))
+    assert not (run_dir / "1" / "metrics.jsonl").read_text()  # nothing past the divergence
