@@ -13,6 +13,7 @@ from amf_jax import dynamics
 
 I_SIZE, O_SIZE = 3, 2
 CFG = dynamics.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
+STEP_CFG = dataclasses.replace(CFG, schedule="step")
 update_jit = jax.jit(dynamics.update, static_argnames="cfg")
 step_jit = jax.jit(dynamics.trust_region_step, static_argnames="cfg")
 context_jit = jax.jit(dynamics.step_context)
@@ -250,7 +251,7 @@ def test_step_context_matches_numpy():
 
 def test_update_single_step_is_simultaneous_from_the_start_point():
     # One epoch of one minibatch: every model steps from the same start, q takes one EM step.
-    cfg = dataclasses.replace(CFG, batch_size=32, minibatch_size=32, epochs=1)
+    cfg = dataclasses.replace(STEP_CFG, batch_size=32, minibatch_size=32, epochs=1)
     params, x, y, _ = _one_model_problem(cfg, seed=12)
     q = jnp.array([0.7, 0.3])
     new, q_new, metrics = update_jit(params, q, x, y, jax.random.PRNGKey(0), cfg=cfg)
@@ -280,16 +281,18 @@ def test_update_raises_likelihood_over_phases_and_keeps_q_on_simplex():
     lls = [eval_ll(params, q)]
     for _ in range(4):
         key_data, key_update, key = jax.random.split(key, 3)
-        x, y = _synthetic(key_data, 2, CFG.batch_size)
+        x, y = _synthetic(key_data, 3, CFG.batch_size)  # row 2: the fresh EM batch
         start = params
-        params, q, m = update_jit(params, q, x, y, key_update, cfg=CFG)
+        params, q, m = update_jit(
+            params, q, x[:2], y[:2], key_update, cfg=CFG, em_batch=(x[2], y[2])
+        )
         lls.append(eval_ll(params, q))
         assert np.all(q >= 0.0) and abs(float(jnp.sum(q)) - 1.0) < 1e-5
         assert float(m["model/nll"]) < float(m["model/nll_start"])
         assert 0.0 < float(m["model/accept_rate"]) <= 1.0
         assert float(m["model/step_kl_max"]) <= CFG.accept_ratio * CFG.kappa
         np.testing.assert_allclose(
-            m["model/kl"], jnp.mean(mean_kl_jit(params, start, x)), rtol=1e-5
+            m["model/kl"], jnp.mean(mean_kl_jit(params, start, x[:2])), rtol=1e-5
         )
         assert all(np.all(np.isfinite(v)) for v in m.values())
     assert np.all(np.diff(lls) > 0.0), lls
@@ -298,8 +301,11 @@ def test_update_raises_likelihood_over_phases_and_keeps_q_on_simplex():
 def test_adam_option_runs_and_learns():
     cfg = dataclasses.replace(CFG, optimizer="adam", adam_lr=3e-3)
     params = init_jit(jax.random.PRNGKey(30), I_SIZE, O_SIZE, cfg)
-    x, y = _synthetic(jax.random.PRNGKey(31), 2, cfg.batch_size)
-    new, q, m = update_jit(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(32), cfg=cfg)
+    x, y = _synthetic(jax.random.PRNGKey(31), 3, cfg.batch_size)
+    q0 = jnp.array([0.5, 0.5])
+    new, q, m = update_jit(
+        params, q0, x[:2], y[:2], jax.random.PRNGKey(32), cfg=cfg, em_batch=(x[2], y[2])
+    )
     assert float(m["model/nll"]) < float(m["model/nll_start"]) - 0.05
     assert float(m["model/accept_rate"]) == 1.0
     assert abs(float(jnp.sum(q)) - 1.0) < 1e-5
@@ -308,15 +314,25 @@ def test_adam_option_runs_and_learns():
 def test_jit_vmap_over_seeds_matches_single_runs_and_does_not_retrace():
     keys = jax.random.split(jax.random.PRNGKey(40), 3)
     params = jax.vmap(lambda k: dynamics.init(k, I_SIZE, O_SIZE, CFG))(keys[:2])
-    x, y = jax.vmap(lambda k: _synthetic(k, 2, CFG.batch_size))(keys[1:])
+    x, y = jax.vmap(lambda k: _synthetic(k, 3, CFG.batch_size))(keys[1:])
+    em = (x[:, 2], y[:, 2])
+    x, y = x[:, :2], y[:, :2]
     q = jnp.array([[0.5, 0.5], [0.7, 0.3]])
     update_keys = jax.random.split(keys[2], 2)
-    batched = jax.jit(jax.vmap(dynamics.update, in_axes=(0, 0, 0, 0, 0, None)), static_argnums=5)(
-        params, q, x, y, update_keys, CFG
-    )
+    batched = jax.jit(
+        jax.vmap(dynamics.update, in_axes=(0, 0, 0, 0, 0, None, 0)), static_argnums=5
+    )(params, q, x, y, update_keys, CFG, em)
     size = update_jit._cache_size()
     for s in range(2):
-        single = update_jit(dynamics.member(params, s), q[s], x[s], y[s], update_keys[s], cfg=CFG)
+        single = update_jit(
+            dynamics.member(params, s),
+            q[s],
+            x[s],
+            y[s],
+            update_keys[s],
+            cfg=CFG,
+            em_batch=(em[0][s], em[1][s]),
+        )
         for a, b in zip(
             jax.tree_util.tree_leaves(single), jax.tree_util.tree_leaves(batched), strict=True
         ):
@@ -332,6 +348,8 @@ def test_jit_vmap_over_seeds_matches_single_runs_and_does_not_retrace():
         ({"num_models": 0}, "num_models"),
         ({"kappa": 0.0}, "kappa"),
         ({"optimizer": "sgd"}, "sgd"),
+        ({"schedule": "epoch"}, "schedule"),
+        ({"init": "xavier"}, "init"),
     ],
 )
 def test_validate_rejects_bad_configs(change, message):
@@ -343,4 +361,75 @@ def test_update_rejects_wrong_batch_shape():
     params = init_jit(jax.random.PRNGKey(0), I_SIZE, O_SIZE, CFG)
     x, y = _synthetic(jax.random.PRNGKey(1), 2, 64)
     with pytest.raises(ValueError, match="128"):
+        dynamics.update(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(2), CFG)
+
+
+def _numpy_log_probs(params, k, x, y):
+    """log P_k(y_b|x_b) [B] by scipy, on the NumPy forward pass."""
+    mean = _numpy_mean(params, k, x)
+    std = np.exp(np.asarray(params.log_std[k], np.float64))
+    return stats.norm.logpdf(np.asarray(y, np.float64), loc=mean, scale=std).sum(-1)
+
+
+def test_phase_schedule_matches_a_plain_loop():
+    """schedule="phase": each model's steps see the other model and q of the phase's start
+    (iteration l − 1) at every step; EM then iterates over the fresh batch's minibatches
+    under the start models; both are installed at the end. Reference: a Python loop over
+    models and steps (the others' terms in NumPy) and a NumPy EM loop."""
+    cfg = dataclasses.replace(CFG, batch_size=64, minibatch_size=32, epochs=2)
+    params = init_jit(jax.random.PRNGKey(50), I_SIZE, O_SIZE, cfg)
+    x, y = _synthetic(jax.random.PRNGKey(51), 3, cfg.batch_size)
+    em = (x[2], y[2])
+    x, y = x[:2], y[:2]
+    q0 = np.array([0.6, 0.4])
+    key = jax.random.PRNGKey(52)
+    new, q_new, _ = update_jit(params, jnp.asarray(q0), x, y, key, cfg=cfg, em_batch=em)
+
+    idx = np.asarray(dynamics._minibatch_indices(key, cfg))  # [S, K, M], the update's shuffles
+    for i in range(2):
+        j = 1 - i
+        model = dynamics.member(params, i)
+        for s in range(idx.shape[0]):
+            b = idx[s, i]
+            others = np.log(q0[j]) + _numpy_log_probs(params, j, x[i][b], y[i][b])  # start φ_j
+            model, _ = step_jit(
+                model, x[i][b], y[i][b], jnp.log(q0[i]), jnp.asarray(others), cfg=cfg
+            )
+        np.testing.assert_allclose(
+            ravel_pytree(dynamics.member(new, i))[0], ravel_pytree(model)[0], rtol=1e-3, atol=5e-5
+        )
+
+    em_cfg = dataclasses.replace(cfg, num_models=1)
+    em_idx = np.asarray(dynamics._minibatch_indices(jax.random.fold_in(key, 1), em_cfg))[:, 0]
+    log_p = np.stack([_numpy_log_probs(params, k, em[0], em[1]) for k in range(2)])
+    q = q0.copy()
+    for b in em_idx:
+        w = q[:, None] * np.exp(log_p[:, b])
+        q = np.mean(w / w.sum(0), axis=1)
+    np.testing.assert_allclose(q_new, q, rtol=1e-4)
+    assert not np.allclose(q, q0)  # EM moved
+
+
+def test_init_orthogonal_with_small_output_layer_and_the_glorot_option():
+    params = init_jit(jax.random.PRNGKey(60), I_SIZE, O_SIZE, CFG)
+    for k in range(2):
+        hidden = np.asarray(params.mlp[1]["w"][k])  # [16, 16]: square, so W^T W = 2 I
+        np.testing.assert_allclose(hidden.T @ hidden, 2.0 * np.eye(16), atol=1e-4)
+        out = np.asarray(params.mlp[2]["w"][k])  # [16, O]: orthonormal columns, scale 0.01
+        np.testing.assert_allclose(out.T @ out, 1e-4 * np.eye(O_SIZE), atol=1e-9)
+    # Every model starts near N(0, I): predicted means are O(0.01).
+    x, _ = _synthetic(jax.random.PRNGKey(61), 1, 50)
+    assert float(jnp.max(jnp.abs(dynamics.predict(params, x[0])))) < 0.1
+    glorot = init_jit(
+        jax.random.PRNGKey(60), I_SIZE, O_SIZE, dataclasses.replace(CFG, init="glorot")
+    )
+    limit = np.sqrt(6.0 / (16 + O_SIZE))  # Glorot-uniform bound of the output layer
+    w = np.asarray(glorot.mlp[2]["w"])
+    assert np.all(np.abs(w) <= limit) and np.max(np.abs(w)) > 0.5 * limit
+
+
+def test_phase_schedule_needs_an_em_batch():
+    params = init_jit(jax.random.PRNGKey(0), I_SIZE, O_SIZE, CFG)
+    x, y = _synthetic(jax.random.PRNGKey(1), 2, CFG.batch_size)
+    with pytest.raises(ValueError, match="em_batch"):
         dynamics.update(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(2), CFG)

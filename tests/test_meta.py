@@ -1,5 +1,7 @@
 """The α meta-gradient against central finite differences of the meta-objective (float64)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -83,13 +85,57 @@ def test_normalisation_eq16():
 
 def test_meta_step_ascends_and_skips_non_finite(x64):
     policy, batch, idx, spec = _problem("sgd")
-    tx = meta.make_meta_optimizer(0.01, 100)
+    tx = meta.make_meta_optimizer(0.01, 100, eps=1e-8, clip=0.0)  # plain Adam
     alpha = jnp.asarray(0.0)
     new, _, m = meta.meta_step(alpha, tx.init(alpha), policy, batch, idx, spec, tx)
     g = jax.grad(meta.meta_objective)(alpha, policy, batch, idx, spec)
-    # Adam's first step is lr·sign(g) upward.
+    # Adam's first step is lr·g/(|g| + ε) ≈ lr·sign(g) upward.
     assert float(new) == pytest.approx(0.01 * np.sign(float(g)), rel=1e-3)
     assert float(m["meta/skipped"]) == 0.0
     bad = batch._replace(intrinsic_input=batch.intrinsic_input.at[0, 0, 0].set(jnp.nan))
     new, _, m = meta.meta_step(alpha, tx.init(alpha), policy, bad, idx, spec, tx)
     assert float(new) == 0.0 and float(m["meta/skipped"]) == 1.0
+
+
+@pytest.mark.parametrize("g", [3.0, 2e-4, -1e-7, 1e-12])
+def test_meta_optimizer_is_lirpgs_clipped_adam(x64, g):
+    """Default: global-norm clip 0.5, then Adam with ε = 1e-5; two steps by hand (bias-corrected
+    moments, lr decaying linearly from 0.01 over 100 updates)."""
+    tx = meta.make_meta_optimizer(0.01, 100)
+    alpha = jnp.asarray(0.0)
+    state = tx.init(alpha)
+    b1, b2, eps = 0.9, 0.999, 1e-5
+    m = v = 0.0
+    expected = 0.0
+    for t in (1, 2):
+        grad = g * min(1.0, 0.5 / abs(g))
+        m, v = b1 * m + (1 - b1) * grad, b2 * v + (1 - b2) * grad**2
+        lr = 0.01 * (1 - (t - 1) / 100)
+        expected -= lr * (m / (1 - b1**t)) / (np.sqrt(v / (1 - b2**t)) + eps)
+        updates, state = tx.update(jnp.asarray(g), state)
+        alpha = alpha + updates
+        np.testing.assert_allclose(float(alpha), expected, rtol=1e-6)  # lr schedule in f32
+    if abs(g) <= 1e-7:  # noise-sized gradients make steps far below the learning rate
+        assert abs(float(alpha)) < 0.01 * 2 * abs(g) / 1e-5 + 1e-12
+
+
+def test_normalizer_hold_stops_only_the_denominators_gradient(x64):
+    policy, batch, idx, spec = _problem("sgd")
+    shifted = batch._replace(intrinsic_input=batch.intrinsic_input + 3.0)  # |mean f| > 1
+    hold = dataclasses.replace(spec, normalizer="hold")
+    alpha, h = 0.7, 1e-5
+    fused = lambda a, b: spec.fuse(a, b.intrinsic_input)  # noqa: E731
+    for b in (shifted, batch):
+        r_diff = meta.intrinsic_reward(alpha, b, spec)
+        r_hold = meta.intrinsic_reward(alpha, b, hold)
+        np.testing.assert_allclose(r_hold, r_diff, rtol=1e-12)  # the same value
+        # d r_int / dα with the denominator held = (df/dα) / max(|mean f|, 1), by differences.
+        denominator = max(abs(float(jnp.mean(fused(alpha, b)))), 1.0)
+        df = (fused(alpha + h, b) - fused(alpha - h, b)) / (2 * h)
+        got = jax.jacfwd(meta.intrinsic_reward)(alpha, b, hold)
+        np.testing.assert_allclose(got, df / denominator, rtol=1e-6, atol=1e-9)
+    g = lambda b, s: jax.grad(meta.meta_objective)(alpha, policy, b, idx, s)  # noqa: E731
+    assert float(g(shifted, hold)) != pytest.approx(float(g(shifted, spec)), rel=1e-3)
+    np.testing.assert_allclose(float(g(batch, hold)), float(g(batch, spec)), rtol=1e-10)
+    with pytest.raises(ValueError, match="normalizer"):
+        meta.intrinsic_reward(alpha, batch, dataclasses.replace(spec, normalizer="freeze"))
