@@ -8,9 +8,15 @@ metric rows written so far). orbax writes each step into a temporary folder and 
 complete, so a run killed while saving leaves the previous checkpoint as the latest; the last
 `keep` are kept. Saving is synchronous: when `save` returns, the checkpoint is on disk.
 
+A checkpoint damaged afterwards (a truncated data file, an emptied `_METADATA`, a non-finite
+leaf, which the NaN guard never saves) does not stop a resume: `restore_latest` moves it to
+`RUN_DIR/damaged_checkpoints/<iteration>/` and falls back to the newest readable one; with
+none readable it raises CheckpointError, one line naming each checkpoint and why.
+
 Nothing here is traced; the host loop in `train.py` calls it between chunks.
 """
 
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +25,11 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 CHECKPOINT_DIR = "checkpoints"
+DAMAGED_DIR = "damaged_checkpoints"
+
+
+class CheckpointError(RuntimeError):
+    """No checkpoint of a run could be read."""
 
 
 def manager(run_dir: str | Path, keep: int) -> ocp.CheckpointManager:
@@ -80,6 +91,47 @@ def load(run_dir: str | Path, like: Any, step: int | None = None) -> tuple[Any, 
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {path}")
         return restore(mngr, step, like)
+
+
+def _reason(err: BaseException) -> str:
+    first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    return f"{type(err).__name__}: {first[:200]}" if first else type(err).__name__
+
+
+def restore_latest(run_dir: str | Path, like: Any) -> tuple[Any, dict, int, list[tuple[int, str]]]:
+    """Restore the newest readable checkpoint of a run.
+
+    Returns (state, record, step, skipped): `skipped` lists (step, reason) of the newer
+    checkpoints that could not be read, which are moved to `RUN_DIR/damaged_checkpoints/`
+    (so that neither the next resume nor `keep_checkpoints` counts them). Raises
+    CheckpointError when none can be read (nothing is moved then).
+    """
+    root = Path(run_dir).resolve()
+    path = root / CHECKPOINT_DIR
+    skipped, found = [], None
+    with ocp.CheckpointManager(path) as mngr:
+        for step in sorted(mngr.all_steps(), reverse=True):
+            try:  # orbax and tensorstore raise many kinds of error for a damaged file
+                state, record = restore(mngr, step, like)
+                if not {"iteration", "env_steps"} <= set(record):
+                    raise ValueError(f"record without iteration and env_steps: {record}")
+                bad = first_nonfinite(jax.device_get(state))
+                if bad is not None:
+                    raise ValueError(f"non-finite {bad}")
+            except Exception as err:  # noqa: BLE001
+                skipped.append((step, _reason(err)))
+                continue
+            found = (state, record, step)
+            break
+    if found is None:
+        detail = "; ".join(f"{step}: {why}" for step, why in skipped) or "none found"
+        raise CheckpointError(f"no readable checkpoint in {path} ({detail})")
+    for step, _ in skipped:
+        target = root / DAMAGED_DIR / str(step)
+        shutil.rmtree(target, ignore_errors=True)
+        target.parent.mkdir(exist_ok=True)
+        shutil.move(str(path / str(step)), str(target))
+    return (*found, skipped)
 
 
 def first_nonfinite(tree: Any) -> str | None:

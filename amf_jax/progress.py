@@ -1,29 +1,125 @@
 """Progress display of the host loop: a rich progress bar on a terminal, plain lines otherwise.
 
-`make(mode, total_steps, total_iterations)`: mode `auto` picks `bar` when stdout is a terminal
-and `lines` when it is not (a log file, CI, a pipe); `off` shows nothing. The bar shows
-training env steps, steps/s, ETA and the latest return and α; a line is `logging.headline`.
+`make(mode, total_steps, total_iterations, warmup, done_steps, num_seeds)`: mode `auto` picks
+`bar` when stdout is a terminal and `lines` when it is not (a log file, CI, a pipe); `off`
+shows nothing. The display goes through three phases: `compiling` (from `make` until `begin`,
+the first compile of the init and chunk programs), `warm-up i/B` (the replay warm-up, no
+training steps yet) and training.
+
+The rate shown is the real one: training env steps (all seeds) per second of wall time over
+the last `RATE_WINDOW_S`, measured between the host loop's updates, so it includes what the
+host does between chunks (logging, checkpoints) and not only the compiled chunk (the `sps` of
+`metrics.jsonl`). The bar fits 80 columns.
 """
 
 import sys
-from typing import IO
+import time
+
+from rich import progress
+from rich.text import Text
 
 from amf_jax import logging as log_lib
 
 MODES = ("auto", "bar", "lines", "off")
+RATE_WINDOW_S = 60.0
+WIDTH = 80  # the bar's line never grows past this many columns
 
 
-class Lines:
-    """One `logging.headline` per chunk, and warm-up progress while the buffer fills."""
+def si(value: float | None) -> str:
+    """A count in at most 5 characters: 999, 1.23k, 12.3k, 123k, 1.00M, 12.3M."""
+    if value is None:
+        return "-"
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        v = value / scale
+        if abs(v) >= 0.9995:
+            digits = 2 if abs(v) < 9.995 else 1 if abs(v) < 99.95 else 0
+            return f"{v:.{digits}f}{suffix}"
+    return f"{value:.0f}"
 
-    def __init__(self, total_iterations: int, warmup: int, stream: IO[str] = sys.stdout):
-        self._total, self._warmup, self._stream = total_iterations, warmup, stream
+
+def clock(seconds: float | None) -> str:
+    if seconds is None or seconds != seconds or seconds == float("inf"):
+        return "-:--:--"
+    s = int(seconds)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class Rate:
+    """Training env steps per second of wall time over the last `window` seconds.
+
+    `add(t, steps)` after each update; `reset(t, steps)` where training (re)starts, so the
+    compile and the warm-up do not count as slow training.
+    """
+
+    def __init__(self, window: float = RATE_WINDOW_S):
+        self.window = window
+        self._samples: list[tuple[float, float]] = []
+
+    def reset(self, t: float, steps: float) -> None:
+        self._samples = [(t, steps)]
+
+    def add(self, t: float, steps: float) -> None:
+        self._samples.append((t, steps))
+        # Keep one sample at or before the window's start, so the window is always covered.
+        while len(self._samples) > 2 and self._samples[1][0] <= t - self.window:
+            self._samples.pop(0)
+
+    def value(self) -> float | None:
+        if len(self._samples) < 2:
+            return None
+        (t0, s0), (t1, s1) = self._samples[0], self._samples[-1]
+        return (s1 - s0) / (t1 - t0) if t1 > t0 else None
+
+
+class _Display:
+    """What Lines and Bar share: the phase, the real rate and the ETA."""
+
+    def __init__(self, total_steps, total_iterations, warmup, done_steps, num_seeds):
+        self._total_steps, self._total_iterations = total_steps, total_iterations
+        self._warmup, self._seeds = warmup, num_seeds
+        self._steps = done_steps
+        self._rate = Rate()
+        self._t0 = time.perf_counter()
+
+    def begin(self) -> None:
+        """The programs are compiled: training (or the warm-up) starts now."""
+        self._rate.reset(time.perf_counter(), self._steps)
+
+    def _advance(self, row: dict | None) -> None:
+        now = time.perf_counter()
+        if row is None:  # warm-up: no training steps yet
+            self._rate.reset(now, self._steps)
+        else:
+            self._steps = row["env_steps"]
+            self._rate.add(now, self._steps)
+
+    def rate(self) -> float | None:
+        """Training env steps per second, all seeds together."""
+        per_seed = self._rate.value()
+        return None if per_seed is None else per_seed * self._seeds
+
+    def eta(self) -> float | None:
+        per_seed = self._rate.value()
+        if not per_seed:
+            return None
+        return max(0.0, self._total_steps - self._steps) / per_seed
+
+
+class Lines(_Display):
+    """One `logging.headline` per chunk (its `sps` the real rate), and warm-up progress."""
+
+    def __init__(
+        self, total_steps, total_iterations, warmup, done_steps=0, num_seeds=1, stream=None
+    ):
+        super().__init__(total_steps, total_iterations, warmup, done_steps, num_seeds)
+        self._stream = stream or sys.stdout
 
     def update(self, row: dict | None, iteration: int) -> None:
+        self._advance(row)
         if row is None:
             print(f"warm-up {iteration}/{self._warmup}", file=self._stream, flush=True)
         else:
-            log_lib.headline(row, self._total, self._stream)
+            log_lib.headline({**row, "sps": self.rate()}, self._total_iterations, self._stream)
 
     def note(self, text: str) -> None:
         print(text, file=self._stream, flush=True)
@@ -40,51 +136,99 @@ class Off(Lines):
         pass
 
 
-class Bar:
-    """A rich progress bar over training env steps (per seed), with return and α fields."""
+class Bar(_Display):
+    """A rich progress bar over training env steps (per seed), one line of at most 80 columns:
 
-    def __init__(self, total_steps: int, done_steps: int = 0):
-        from rich import progress
+    `train  ━━━━━━━━━━  412k/1.00M  2.9k/s  eta 0:03:12  R 1234.5  α 0.123`
 
+    The first field says `compiling` (with the elapsed time, the bar pulsing) until `begin`,
+    then `warm-up i/B`, then `train`.
+    """
+
+    def __init__(
+        self, total_steps, total_iterations, warmup, done_steps=0, num_seeds=1, console=None
+    ):
+        super().__init__(total_steps, total_iterations, warmup, done_steps, num_seeds)
         self._progress = progress.Progress(
-            progress.TextColumn("[bold]{task.description}"),
-            progress.BarColumn(),
-            progress.MofNCompleteColumn(),
-            progress.TextColumn("env steps  {task.fields[sps]} steps/s"),
-            progress.TimeRemainingColumn(),
-            progress.TextColumn("return {task.fields[ret]}  α {task.fields[alpha]}"),
+            progress.TextColumn("{task.description:<13}"),
+            progress.BarColumn(bar_width=10),
+            progress.TextColumn("{task.fields[steps]:>11}"),
+            progress.TextColumn("{task.fields[rate]:>7}"),
+            _TimeColumn(),
+            progress.TextColumn("{task.fields[stats]}"),
             refresh_per_second=4,
+            console=console,
         )
         self._progress.start()
+        # While compiling the bar pulses and the elapsed time ticks (rich redraws from its own
+        # thread while XLA compiles).
         self._task = self._progress.add_task(
-            "warm-up", total=total_steps, completed=done_steps, sps="-", ret="-", alpha="-"
+            "compiling", total=None, steps="", rate="", time=None, stats=""
+        )
+        self._fields = {}
+
+    def begin(self) -> None:
+        super().begin()
+        self._show(f"warm-up 0/{self._warmup}" if self._steps == 0 and self._warmup else "train")
+
+    def _show(self, description: str, row: dict | None = None) -> None:
+        fmt = log_lib._fmt
+        if row is not None:
+            self._fields = {
+                "stats": f"R {fmt(row.get('episode_return'), '.1f')}  "
+                f"α {fmt(_scalar(row.get('amf/alpha')), '.3f')}"
+            }
+        rate = self.rate()
+        self._progress.update(
+            self._task,
+            description=description,
+            total=self._total_steps,
+            completed=self._steps,
+            steps=f"{si(self._steps)}/{si(self._total_steps)}",
+            rate=f"{si(rate)}/s",
+            time=f"eta {clock(self.eta())}",
+            stats=self._fields.get("stats", ""),
         )
 
     def update(self, row: dict | None, iteration: int) -> None:
+        self._advance(row)
         if row is None:
-            return
-        fmt = log_lib._fmt
-        self._progress.update(
-            self._task,
-            description="train",
-            completed=row["env_steps"],
-            sps=fmt(row.get("sps"), ".0f"),
-            ret=fmt(row.get("episode_return"), ".1f"),
-            alpha=fmt(row.get("amf/alpha"), ".3f"),
-        )
+            self._show(f"warm-up {iteration}/{self._warmup}")
+        else:
+            self._show("train", row)
 
     def note(self, text: str) -> None:
-        self._progress.console.print(text)
+        self._progress.console.print(text, highlight=False)
 
     def close(self) -> None:
         self._progress.stop()
 
 
-def make(mode: str, total_steps: int, total_iterations: int, warmup: int, done_steps: int = 0):
+class _TimeColumn(progress.ProgressColumn):
+    """The elapsed time while compiling (`time` field None), else the `time` field (the ETA)."""
+
+    def render(self, task) -> Text:
+        shown = task.fields["time"]
+        return Text(f"{clock(task.elapsed) if shown is None else shown:>12}")
+
+
+def _scalar(value):
+    """α as one number: the mean when a method learns several (a list)."""
+    if isinstance(value, list):
+        present = [v for v in value if v is not None]
+        return sum(present) / len(present) if present else None
+    return value
+
+
+def make(
+    mode: str,
+    total_steps: int,
+    total_iterations: int,
+    warmup: int,
+    done_steps: int = 0,
+    num_seeds: int = 1,
+):
     if mode == "auto":
         mode = "bar" if sys.stdout.isatty() else "lines"
-    if mode == "bar":
-        return Bar(total_steps, done_steps)
-    if mode == "lines":
-        return Lines(total_iterations, warmup)
-    return Off(total_iterations, warmup)
+    cls = {"bar": Bar, "lines": Lines}.get(mode, Off)
+    return cls(total_steps, total_iterations, warmup, done_steps, num_seeds)

@@ -1,8 +1,13 @@
 """Command line and notebook entry: `python -m amf_jax.train env=ant method=amf preset=smoke`.
 
-Hydra composes `configs/config.yaml` with the groups env, method and preset and any
-`key=value` overrides; the result becomes a frozen `TrainConfig` once, here. A bad value gets
-one line on stderr naming the key and what is allowed, and exit code 2.
+Hydra composes `config.yaml` with the groups env, method and preset and any `key=value`
+overrides; the result becomes a frozen `TrainConfig` once, here. A bad value, an unusable run
+directory or an unreadable checkpoint gets one line on stderr naming the problem, and exit code
+2. `--help` lists the groups and the main keys; `--cfg job` prints the composed config.
+
+The configs ship inside the package (`amf_jax/configs` of an installed wheel, mapped from the
+repository's `configs/` by pyproject.toml); a source checkout reads its own `configs/`, and
+`--config-dir DIR` (or `$AMF_JAX_CONFIG_DIR`) points at a copy of them with edits.
 
 From Python: `amf_jax.train(cfg)` (this module is callable) or `amf_jax.train.train(cfg)`
 with `cfg = amf_jax.train.load_config(["env=hopper", "preset=smoke"])`.
@@ -13,10 +18,12 @@ import datetime
 import importlib.metadata
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
+import textwrap
 import threading
 import time
 import types
@@ -33,12 +40,24 @@ from amf_jax import config as config_lib
 from amf_jax import logging as log_lib
 from amf_jax import trainer as trainer_lib
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 GROUPS = ("env", "method", "preset")
+CONFIG_ENV = "AMF_JAX_CONFIG_DIR"
 
 
-def group_choices(group: str) -> list[str]:
-    return sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml"))
+def _default_config_dir() -> Path:
+    """$AMF_JAX_CONFIG_DIR, else the configs shipped in the package, else the checkout's."""
+    if os.environ.get(CONFIG_ENV):
+        return Path(os.environ[CONFIG_ENV]).expanduser().resolve()
+    here = Path(__file__).resolve().parent
+    shipped = here / "configs"  # an installed wheel
+    return shipped if (shipped / "config.yaml").is_file() else here.parent / "configs"
+
+
+CONFIG_DIR = _default_config_dir()
+
+
+def group_choices(group: str, config_dir: Path | None = None) -> list[str]:
+    return sorted(p.stem for p in (Path(config_dir or CONFIG_DIR) / group).glob("*.yaml"))
 
 
 # Overrides that are not keys of the schema: Hydra's own, additions (checked by config._build),
@@ -46,43 +65,125 @@ def group_choices(group: str) -> list[str]:
 _NOT_SCHEMA = ("+", "~", "hydra.", "method_table")
 
 
-def load_config(overrides: list[str] | None = None) -> config_lib.TrainConfig:
-    """Compose the YAML configs with Hydra overrides into a validated TrainConfig.
+def _check_config_dir(config_dir: Path) -> None:
+    if not (config_dir / "config.yaml").is_file():
+        raise config_lib.ConfigError(
+            "config_dir", f"{config_dir} has no config.yaml (set --config-dir or {CONFIG_ENV})"
+        )
 
-    `resume=RUN_DIR` with nothing but host-loop keys (config.HOST_KEYS) beside it continues
-    the run with its own `config.yaml`; with other overrides the composed config must equal
-    the run's (`check_resume`). Raises ConfigError (a ValueError) naming the bad key.
-    """
-    from hydra import compose, initialize_config_dir
-    from hydra.errors import HydraException
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
 
-    overrides = list(overrides or [])
-    pairs = dict(item.lstrip("+").partition("=")[::2] for item in overrides)
-    if pairs.get("resume") and set(pairs) <= set(config_lib.HOST_KEYS):
-        values = _saved_config(Path(pairs["resume"]))
-        for key, value in pairs.items():
-            values[key] = yaml.safe_load(value) if key not in ("resume", "run_dir") else value
-        return config_lib.from_dict(values)
+def _check_keys(overrides: list[str], config_dir: Path) -> None:
+    """Unknown group choices and keys, each named with what is allowed (before Hydra runs)."""
     paths = config_lib.key_paths()
     for item in overrides:
         key, sep, value = item.partition("=")
-        if sep and key in GROUPS and value not in group_choices(key):
-            allowed = ", ".join(group_choices(key))
+        if sep and key in GROUPS and value not in group_choices(key, config_dir):
+            allowed = ", ".join(group_choices(key, config_dir))
             raise config_lib.ConfigError(key, f"unknown value {value!r}; allowed: {allowed}")
         if sep and key not in GROUPS and key not in paths and not key.startswith(_NOT_SCHEMA):
             parent = key.rpartition(".")[0]
             level = [p[len(parent) + 1 :] if parent else p for p in paths if p.startswith(parent)]
             raise config_lib.unknown_key(key, sorted({p.partition(".")[0] for p in level}))
+
+
+def _compose(overrides: list[str], config_dir: Path) -> dict:
+    """Hydra's composition of config.yaml with `overrides`, resolved, as a plain dict."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
     try:
-        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        with initialize_config_dir(config_dir=str(config_dir), version_base=None):
             composed = compose("config", overrides=overrides)
-        values = OmegaConf.to_container(composed, resolve=True)
+        return OmegaConf.to_container(composed, resolve=True)
     except (HydraException, OmegaConfBaseException) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise config_lib.ConfigError("overrides", first) from None
+
+
+def load_config(
+    overrides: list[str] | None = None, config_dir: str | Path | None = None
+) -> config_lib.TrainConfig:
+    """Compose the YAML configs with Hydra overrides into a validated TrainConfig.
+
+    With `resume=RUN_DIR` the overrides are composed on top of the run's own `config.yaml`
+    (not the defaults), so `resume=RUN ppo.clip=0.3` differs from the run in `ppo.clip` alone
+    and `check_resume` names just that; a group choice (`env=...`) applies what that choice
+    changes against the run's env and method. Raises ConfigError (a ValueError) naming the
+    bad key.
+    """
+    config_dir = Path(config_dir or CONFIG_DIR)
+    _check_config_dir(config_dir)
+    overrides = list(overrides or [])
+    _check_keys(overrides, config_dir)
+    resume = [
+        item.partition("=")[2] for item in overrides if item.lstrip("+").startswith("resume=")
+    ]
+    if resume and resume[-1]:
+        values = _resume_values(Path(resume[-1]), overrides, config_dir)
+    else:
+        values = _compose(overrides, config_dir)
     return config_lib.from_dict(values)
+
+
+def _parse_overrides(overrides: list[str]) -> list:
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        return OverridesParser.create().parse_overrides(overrides)
+    except HydraException as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise config_lib.ConfigError("overrides", first) from None
+
+
+def _leaves(tree: dict, prefix: tuple = ()) -> dict[tuple, object]:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_leaves(value, (*prefix, key)))
+        else:
+            out[(*prefix, key)] = value
+    return out
+
+
+def _set(tree: dict, path: tuple | list, value) -> None:
+    for key in path[:-1]:
+        tree = tree.setdefault(key, {})
+        if not isinstance(tree, dict):
+            raise config_lib.ConfigError(".".join(path), "is not a group of keys")
+    tree[path[-1]] = value
+
+
+def _resume_values(run_dir: Path, overrides: list[str], config_dir: Path) -> dict:
+    """The run's `config.yaml` with `overrides` applied on top: group choices as the leaves
+    they change (composed with the run's env and method, with and without the choice), then
+    `key=value`s as given."""
+    values = _saved_config(run_dir)
+    parsed = _parse_overrides(overrides)
+    choices = [f"{o.key_or_group}={o.value()}" for o in parsed if o.key_or_group in GROUPS]
+    if choices:
+        base = [f"env={values['env']['name']}", f"method={values['method']['name']}"]
+        before, after = (
+            _leaves(_compose(base, config_dir)),
+            _leaves(_compose(base + choices, config_dir)),
+        )
+        for path, value in after.items():
+            if path[0] not in ("preset", "method_table") and before.get(path, object()) != value:
+                _set(values, path, value)
+    for o in parsed:
+        key = o.key_or_group
+        if key in GROUPS or key.startswith("hydra."):
+            continue
+        if o.is_delete():
+            raise config_lib.ConfigError(key, "a deletion (~key) cannot apply to a resumed run")
+        _set(
+            values,
+            key.split("."),
+            o.value() if key not in ("resume", "run_dir") else str(o.value()),
+        )
+    return values
 
 
 def _is_number(value) -> bool:
@@ -113,8 +214,50 @@ def seed_mean(rows: list[dict]) -> dict:
 
 
 def _chunk_length(total: int, requested: int) -> int:
-    """The largest divisor of `total` not above `requested`, so every chunk compiles once."""
+    """The largest divisor of `total` not above `requested` (amf_jax/sweep.py's chunks)."""
     return max(d for d in range(1, min(requested, total) + 1) if total % d == 0)
+
+
+def chunk_size(done: int, total: int, warmup: int, log_every: int) -> int:
+    """Iterations of the next chunk: `log_every`, but a chunk never crosses the end of the
+    warm-up or of the run, so the training rows come at warmup + k * log_every and the last
+    chunk may be shorter. One compiled program runs every size (`make_chunk_program`)."""
+    end = warmup if done < warmup else total
+    return min(log_every, end - done)
+
+
+def make_chunk_program(trainer: trainer_lib.Trainer, max_length: int):
+    """`program(state, n) -> (state, metrics)`: n <= max_length iterations, n a traced int32.
+
+    A `fori_loop` with a traced trip count (a while loop, as `lax.scan` lowers to) instead of
+    a scan of fixed length: a chunk cut short at the end of the warm-up or of the run needs no
+    second compile. The metrics are the iterations' rows, [max_length, ...] ([seeds,
+    max_length, ...] with seeds vmapped), of which the first n are filled.
+    """
+    cfg = trainer.config
+    if cfg.num_seeds == 1:
+        step = trainer.iteration
+    else:  # seeds side by side in one program; seed i is the run of seed cfg.seed + i
+
+        def step(s):  # the seeds share the iteration count: one unbatched warm-up test
+            warm = s.iteration[0] < cfg.warmup_batches
+            return jax.vmap(lambda x: trainer.iteration(x, warm))(s)
+
+    def program(state, n):
+        shapes = jax.eval_shape(step, state)[1]
+        rows = jax.tree.map(lambda x: jnp.zeros((max_length, *x.shape), x.dtype), shapes)
+
+        def body(i, carry):
+            s, rows = carry
+            s, m = step(s)
+            return s, jax.tree.map(lambda r, x: r.at[i].set(x), rows, m)
+
+        state, rows = jax.lax.fori_loop(0, n, body, (state, rows))
+        if cfg.num_seeds > 1:  # [chunk, seeds] -> [seeds, chunk]
+            rows = jax.tree.map(lambda m: jnp.swapaxes(m, 0, 1), rows)
+        return state, rows
+
+    return program
 
 
 class NonFiniteError(RuntimeError):
@@ -155,14 +298,26 @@ def _config_diff(saved: dict, now: dict, prefix: str = "") -> list[str]:
 
 def _saved_config(run_dir: Path) -> dict:
     path = run_dir / "config.yaml"
-    if not path.exists():
+    if not path.is_file():
         raise config_lib.ConfigError("resume", f"{run_dir} has no config.yaml: not a run directory")
-    return yaml.safe_load(path.read_text())
+    try:
+        values = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise config_lib.ConfigError("resume", f"cannot read {path}: {first}") from None
+    if not isinstance(values, dict) or not isinstance(values.get("env"), dict):
+        raise config_lib.ConfigError("resume", f"{path} is not a run's config (no env group)")
+    return values
 
 
 def check_resume(cfg: config_lib.TrainConfig) -> config_lib.TrainConfig:
-    """For `resume=RUN_DIR`: refuse (ConfigError naming the keys) unless the config equals the
-    run's `config.yaml` up to the host-loop keys; the run directory becomes RUN_DIR."""
+    """Check the host-loop keys; for `resume=RUN_DIR`, refuse (ConfigError naming the keys)
+    unless the config equals the run's `config.yaml` up to the host-loop keys. The run
+    directory becomes RUN_DIR."""
+    if not cfg.checkpoint_minutes >= 0:
+        raise config_lib.ConfigError(
+            "checkpoint_minutes", f"must be >= 0, got {cfg.checkpoint_minutes}"
+        )
     if not cfg.resume:
         return cfg
     run_dir = Path(cfg.resume)
@@ -222,13 +377,19 @@ def _write_run_info(run_dir: Path, resumed_at: int | None) -> None:
     path.write_text(json.dumps(info, indent=1) + "\n")
 
 
+def _row_iteration(line: str) -> float:
+    """A metrics.jsonl line's iteration; a line cut short by a kill counts as past the end."""
+    try:
+        return json.loads(line)["iteration"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        return float("inf")
+
+
 def _truncate_metrics(path: Path, iteration: int) -> int:
     """Keep the rows up to `iteration` (those the checkpoint saw); returns how many were kept."""
     if not path.exists():
         return 0
-    kept = [
-        line for line in path.read_text().splitlines() if json.loads(line)["iteration"] <= iteration
-    ]
+    kept = [line for line in path.read_text().splitlines() if _row_iteration(line) <= iteration]
     tmp = path.with_suffix(".jsonl.tmp")
     tmp.write_text("".join(line + "\n" for line in kept))
     os.replace(tmp, path)
@@ -293,146 +454,162 @@ def _split_seeds(metrics: dict, num_seeds: int) -> list[dict]:
     return [jax.tree.map(lambda x, i=i: x[i], metrics) for i in range(num_seeds)]
 
 
+def _prepare_run_dir(cfg: config_lib.TrainConfig) -> Path:
+    """Create the run directory (OSError if it cannot be: a file, no permission, ...)."""
+    run_dir = Path(cfg.run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise NotADirectoryError(f"run_dir {run_dir} is a file, not a directory")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not os.access(run_dir, os.W_OK | os.X_OK):
+        raise PermissionError(f"run_dir {run_dir} is not writable")
+    return run_dir
+
+
+def _checkpoint_due(cfg, chunks_since: int, seconds_since: float) -> bool:
+    """A checkpoint at the first chunk boundary where both `checkpoint_every` chunks and
+    `checkpoint_minutes` of wall time have passed since the last one (or since the start)."""
+    return chunks_since >= cfg.checkpoint_every and seconds_since >= 60 * cfg.checkpoint_minutes
+
+
 def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
     """Run a whole training on the host loop; returns the last logged row.
 
     Writes into `cfg.run_dir`: `config.yaml` (the resolved config), `run_info.json` (package
     version, git commit, devices), `metrics.jsonl` (one row per training iteration and seed),
-    TensorBoard events under `tb/`, and orbax checkpoints under `checkpoints/` every
-    `checkpoint_every` chunks and at the end. Chunks are one jitted `lax.scan` each; the host
-    syncs only between chunks, where it also checks for NaN/Inf (NonFiniteError, nothing
-    saved) and for SIGINT/SIGTERM (a checkpoint, then Interrupted). With `cfg.resume` the run
-    continues from its latest checkpoint: metrics.jsonl is cut back to that iteration, so the
-    rows equal those of an uninterrupted run (all but the wall-clock fields sps, compile_s).
+    TensorBoard events under `tb/`, and orbax checkpoints under `checkpoints/`: at the first
+    chunk boundary after both `checkpoint_every` chunks and `checkpoint_minutes` of wall time
+    (default 1 chunk and 5 minutes: about every 5 minutes), at the end and on a signal. Chunks
+    (`log_every` iterations, the last of the warm-up and of the run possibly shorter) are
+    calls of one compiled program; the host syncs only between chunks, where it also checks
+    for NaN/Inf (NonFiniteError, nothing saved) and for SIGINT/SIGTERM (a checkpoint, then
+    Interrupted). With `cfg.resume` the run continues from its newest readable checkpoint
+    (a damaged newer one is moved to `damaged_checkpoints/` and named on stderr):
+    metrics.jsonl is cut back to that iteration, so the rows equal those of an uninterrupted
+    run (all but the wall-clock fields sps, compile_s). File problems raise OSError, an
+    unreadable checkpoint checkpoint.CheckpointError.
     """
     cfg = check_resume(cfg)
+    run_dir = _prepare_run_dir(cfg)
     trainer = trainer_lib.make_trainer(cfg)
-    run_dir = Path(cfg.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     metrics_path = run_dir / "metrics.jsonl"
     resume_step = checkpoint.latest_step(run_dir) if cfg.resume else None
     if resume_step is None:  # a fresh run: nothing of an earlier run in this folder survives
-        for name in (checkpoint.CHECKPOINT_DIR, "tb"):
+        for name in (checkpoint.CHECKPOINT_DIR, checkpoint.DAMAGED_DIR, "tb"):
             shutil.rmtree(run_dir / name, ignore_errors=True)
         metrics_path.unlink(missing_ok=True)
         (run_dir / "config.yaml").write_text(
             yaml.safe_dump(config_lib.to_dict(cfg), sort_keys=False)
         )
-    _write_run_info(run_dir, resume_step)
     total = trainer.total_iterations
-    chunk = _chunk_length(total, cfg.log_every)
-    if 2 * chunk <= min(cfg.log_every, total):  # the largest divisor is under half the ask
-        print(
-            f"amf_jax.train: log_every={cfg.log_every} does not divide the {total} iterations "
-            f"(warm-up included); chunks of {chunk} instead, a host sync every {chunk}. A "
-            f"total_steps that makes the iterations a multiple of log_every avoids this.",
-            file=sys.stderr,
-        )
-
-    def run_chunk(state):
-        return jax.lax.scan(lambda s, _: trainer.iteration(s), state, None, length=chunk)
-
+    chunk = min(cfg.log_every, total)
     seeds = cfg.seed + np.arange(cfg.num_seeds)
-    if cfg.num_seeds == 1:
-        init, chunk_fn = trainer.init, run_chunk
-        keys = jax.random.PRNGKey(cfg.seed)
-    else:  # seeds side by side in one program; seed i is the run of seed cfg.seed + i
-        init = jax.vmap(trainer.init)
-
-        def chunk_fn(state):
-            def body(s, _):  # the seeds share the iteration count: one unbatched warm-up test
-                warm = s.iteration[0] < cfg.warmup_batches
-                return jax.vmap(lambda x: trainer.iteration(x, warm))(s)
-
-            state, metrics = jax.lax.scan(body, state, None, length=chunk)  # [chunk, seeds]
-            return state, jax.tree.map(lambda m: jnp.swapaxes(m, 0, 1), metrics)
-
-        keys = jax.vmap(jax.random.PRNGKey)(seeds)
-    mngr = checkpoint.manager(run_dir, cfg.keep_checkpoints)
-    t0 = time.perf_counter()
-    # Fresh or restored, the state enters the chunk program as host arrays put on the device
-    # (no weak types), so both lower to the same program: one compile, one cache entry.
-    if resume_step is None:
-        host, done, purge = jax.device_get(jax.jit(init)(keys)), 0, None
-    else:
-        host, record = checkpoint.restore(mngr, resume_step, jax.eval_shape(init, keys))
+    init = trainer.init if cfg.num_seeds == 1 else jax.vmap(trainer.init)
+    keys = (
+        jax.random.PRNGKey(cfg.seed) if cfg.num_seeds == 1 else jax.vmap(jax.random.PRNGKey)(seeds)
+    )
+    done, purge = 0, None
+    if resume_step is not None:
+        like = jax.eval_shape(init, keys)
+        host, record, resume_step, skipped = checkpoint.restore_latest(run_dir, like)
+        for step, reason in skipped:
+            print(
+                f"amf_jax.train: checkpoint {step} is damaged ({reason}); moved to "
+                f"{run_dir / checkpoint.DAMAGED_DIR / str(step)}, resuming from {resume_step}",
+                file=sys.stderr,
+            )
         done = int(record["iteration"])
         _truncate_metrics(metrics_path, done)
         purge = int(record["env_steps"]) + 1
-    # Data parallel: environments split over num_devices devices, the rest replicated.
-    env_axis = 0 if cfg.num_seeds == 1 else 1
-    state = parallel.place(jax.device_put(host), cfg.num_devices, env_axis)
-    del host
-    placed = parallel.jit_shardings(state, cfg.num_devices, env_axis)
-    compiled = jax.jit(chunk_fn, donate_argnums=0, **placed).lower(state).compile()
-    compile_s = time.perf_counter() - t0
-    train_steps = cfg.num_iterations * cfg.batch_size
+    _write_run_info(run_dir, resume_step)
     show = progress.make(
         cfg.progress if verbose else "off",
-        train_steps,
+        cfg.num_iterations * cfg.batch_size,
         total,
         cfg.warmup_batches,
         max(0, done - cfg.warmup_batches) * cfg.batch_size,
+        cfg.num_seeds,
     )
-    show.note(
-        f"compiled in {compile_s:.1f}s: {total} iterations ({cfg.warmup_batches} warm-up) "
-        f"of {cfg.batch_size} env steps x {cfg.num_seeds} seed(s), {chunk} per chunk -> {run_dir}"
-        + (f" (resumed at iteration {done})" if resume_step is not None else "")
-    )
-    writer = log_lib.JsonlWriter(str(metrics_path))
-    board = log_lib.TensorBoardWriter(str(run_dir / "tb"), seeds, purge)
-    poison = int(os.environ.get(POISON_ENV, "-1"))
-    last, saved, chunks = {}, done, 0
+    mngr = writer = board = None
     try:
-        with _Signals() as signals:
-            while done < total and signals.received is None:
-                t = time.perf_counter()
-                state, metrics = compiled(state)
-                metrics = jax.device_get(metrics)
-                done += chunk
-                chunks += 1
-                sps = chunk * cfg.batch_size * cfg.num_seeds / (time.perf_counter() - t)
-                rows = []
-                for seed, seed_metrics in zip(
-                    seeds, _split_seeds(metrics, cfg.num_seeds), strict=True
-                ):
-                    for row in log_lib.rows(seed_metrics, chunk):
-                        row.update(seed=int(seed), sps=sps, compile_s=compile_s)
-                        if not row.pop("warmup"):
-                            rows.append(row)
-                for row in rows:
-                    writer.write(row)
-                    board.write(row)
-                bad = _first_nonfinite_row(rows)
-                if bad is None and (
-                    chunks % cfg.checkpoint_every == 0
-                    or done >= total
-                    or signals.received is not None
-                ):
-                    bad = _save(mngr, state, done, saved)
-                    saved = done if bad is None else saved
-                if bad is not None:
-                    where = f"iteration {saved} in {run_dir}" if saved else "none"
-                    raise NonFiniteError(f"non-finite {bad}; last good checkpoint: {where}")
-                last = rows[-1] if rows else last
-                show.update(seed_mean(rows) if rows else None, done)
-                if done == poison:
-                    state = _poison(state)
-            if signals.received is not None and done < total:
-                if saved != done:
-                    _save(mngr, state, done, saved)
-                    saved = done
-                name = signal.Signals(signals.received).name
-                raise Interrupted(
-                    signals.received,
-                    f"{name}: checkpoint at iteration {saved} in {run_dir}; continue with "
-                    f"python -m amf_jax.train resume={run_dir}",
-                )
+        show.note(f"compiling: {cfg.env.name} {cfg.method.name}, {total} iterations -> {run_dir}")
+        t0 = time.perf_counter()
+        # Fresh or restored, the state enters the chunk program as host arrays put on the device
+        # (no weak types), so both lower to the same program: one compile, one cache entry.
+        if resume_step is None:
+            host = jax.device_get(jax.jit(init)(keys))
+        # Data parallel: environments split over num_devices devices, the rest replicated.
+        env_axis = 0 if cfg.num_seeds == 1 else 1
+        state = parallel.place(jax.device_put(host), cfg.num_devices, env_axis)
+        del host
+        placed = parallel.jit_shardings(state, cfg.num_devices, env_axis)
+        if placed:  # the iteration count n: replicated, as the metrics
+            placed["in_shardings"] = (*placed["in_shardings"], placed["out_shardings"][1])
+        program = jax.jit(make_chunk_program(trainer, chunk), donate_argnums=0, **placed)
+        compiled = program.lower(state, np.int32(chunk)).compile()
+        compile_s = time.perf_counter() - t0
+        show.note(
+            f"compiled in {compile_s:.1f}s: {total} iterations ({cfg.warmup_batches} warm-up) "
+            f"of {cfg.batch_size} env steps x {cfg.num_seeds} seed(s), {chunk} per chunk"
+            + (f" (resumed at iteration {done})" if resume_step is not None else "")
+        )
+        show.begin()
+        mngr = checkpoint.manager(run_dir, cfg.keep_checkpoints)
+        writer = log_lib.JsonlWriter(str(metrics_path))
+        board = log_lib.TensorBoardWriter(str(run_dir / "tb"), seeds, purge)
+        return _host_loop(cfg, compiled, state, done, compile_s, show, mngr, writer, board)
     finally:
         show.close()
-        writer.close()
-        board.close()
-        mngr.close()
+        for sink in (writer, board, mngr):
+            if sink is not None:
+                sink.close()
+
+
+def _host_loop(cfg, compiled, state, done, compile_s, show, mngr, writer, board) -> dict:
+    """Chunks until the end or a signal; logging, checks and checkpoints between them."""
+    run_dir, total = Path(cfg.run_dir), cfg.warmup_batches + cfg.num_iterations
+    seeds = cfg.seed + np.arange(cfg.num_seeds)
+    poison = int(os.environ.get(POISON_ENV, "-1"))
+    last, saved, since, last_save = {}, done, 0, time.monotonic()
+    with _Signals() as signals:
+        while done < total and signals.received is None:
+            n = chunk_size(done, total, cfg.warmup_batches, cfg.log_every)
+            t = time.perf_counter()
+            state, metrics = compiled(state, np.int32(n))
+            metrics = jax.device_get(metrics)
+            done, since = done + n, since + 1
+            sps = n * cfg.batch_size * cfg.num_seeds / (time.perf_counter() - t)
+            rows = []
+            for seed, seed_metrics in zip(seeds, _split_seeds(metrics, cfg.num_seeds), strict=True):
+                for row in log_lib.rows(seed_metrics, n):
+                    row.update(seed=int(seed), sps=sps, compile_s=compile_s)
+                    if not row.pop("warmup"):
+                        rows.append(row)
+            for row in rows:
+                writer.write(row)
+                board.write(row)
+            bad = _first_nonfinite_row(rows)
+            due = _checkpoint_due(cfg, since, time.monotonic() - last_save)
+            if bad is None and (due or done >= total or signals.received is not None):
+                bad = _save(mngr, state, done, saved)
+                if bad is None:
+                    saved, since, last_save = done, 0, time.monotonic()
+            if bad is not None:
+                where = f"iteration {saved} in {run_dir}" if saved else "none"
+                raise NonFiniteError(f"non-finite {bad}; last good checkpoint: {where}")
+            last = rows[-1] if rows else last
+            show.update(seed_mean(rows) if rows else None, done)
+            if done == poison:
+                state = _poison(state)
+        if signals.received is not None and done < total:
+            if saved != done:
+                _save(mngr, state, done, saved)
+                saved = done
+            name = signal.Signals(signals.received).name
+            raise Interrupted(
+                signals.received,
+                f"{name}: checkpoint at iteration {saved} in {run_dir}; continue with "
+                f"python -m amf_jax.train resume={run_dir}",
+            )
     return last
 
 
@@ -452,6 +629,110 @@ def _poison(state):
     return state._replace(policy=state.policy._replace(params=params))
 
 
+# The main keys `--help` lists (their defaults and comments come from config.yaml).
+HELP_KEYS = (
+    "seed",
+    "num_seeds",
+    "total_steps",
+    "num_envs",
+    "unroll_length",
+    "run_dir",
+    "log_every",
+    "resume",
+    "checkpoint_every",
+    "checkpoint_minutes",
+    "keep_checkpoints",
+    "progress",
+)
+OOM_FIX = (
+    "JAX preallocates 75% of a GPU per process, so a second run on the same GPU runs out: "
+    "start each run with XLA_PYTHON_CLIENT_MEM_FRACTION=0.4 "
+    "(or XLA_PYTHON_CLIENT_PREALLOCATE=false)"
+)
+
+
+def usage(config_dir: Path | None = None) -> str:
+    """The `--help` text: the groups with their choices and defaults, and the main keys."""
+    config_dir = Path(config_dir or CONFIG_DIR)
+    text = (config_dir / "config.yaml").read_text()
+    defaults = dict(re.findall(r"^\s+-\s+(\w+):\s*(\w+)", text, re.M))
+    lines = [
+        "usage: python -m amf_jax.train [GROUP=CHOICE | KEY=VALUE ...] [--cfg job]",
+        "         [--config-dir DIR] [-m/--multirun ...] [-h/--help]",
+        "",
+        "Trains PPO with an intrinsic reward (AMF and the paper's baselines) on",
+        "delayed-reward MuJoCo tasks. Overrides are Hydra's: `group=choice`, `key=value`,",
+        "`a.b.c=value`.",
+        "",
+        f"groups ({config_dir}):",
+    ]
+    for group in GROUPS:
+        choices = ", ".join(group_choices(group, config_dir))
+        text_ = f"{choices} (default {defaults.get(group, '-')})"
+        wrapped = textwrap.wrap(text_, 78 - 10)
+        lines += [f"  {group if i == 0 else '':<8}{part}" for i, part in enumerate(wrapped)]
+    lines += ["", "main keys (default, from config.yaml):"]
+    for match in re.finditer(r"^(\w+):[ \t]*([^#\n]*?)[ \t]*(?:#[ \t]*(.*))?$", text, re.M):
+        key, value, comment = match.groups()
+        if key in HELP_KEYS:
+            head = f"  {key}={value}"
+            if len(head) > 29:
+                lines.append(head)
+                head = ""
+            wrapped = textwrap.wrap(comment or "", 80 - 31)
+            if head or wrapped:
+                lines.append(f"{head:<30} {wrapped[0] if wrapped else ''}".rstrip())
+            lines += [f"{'':<30} {part}" for part in wrapped[1:]]
+    lines += [
+        "  ppo.KEY, method.KEY, env.KEY: every key of the App. D hyperparameters",
+        "",
+        "options:",
+        "  --cfg job         print the composed config (with the overrides) and exit",
+        "  --config-dir DIR  read the YAML configs from DIR (default: the package's)",
+        "  -m, --multirun    a sweep over comma-separated values (amf_jax/sweep.py)",
+        "  -h, --help        this text",
+        "",
+        "examples:",
+        "  python -m amf_jax.train env=ant                  # the paper's sizes, 1M steps",
+        "  python -m amf_jax.train env=hopper preset=smoke  # tiny: minutes on a CPU",
+        "  python -m amf_jax.train resume=runs/ant_amf_s0   # continue a stopped run",
+    ]
+    return "\n".join(lines)
+
+
+def _options(argv: list[str]) -> tuple[dict, list[str]]:
+    """Split the CLI's options (--help, --cfg job, --config-dir DIR) from the overrides;
+    ConfigError for an unknown option or one without its value."""
+    options, rest, i = {}, [], 0
+    while i < len(argv):
+        arg = argv[i]
+        name, eq, inline = arg.partition("=") if arg.startswith("--") else (arg, "", "")
+        if arg in ("-h", "--help"):
+            options["help"] = True
+        elif name in ("--cfg", "-c", "--config-dir", "-cd"):
+            if not eq:
+                i += 1
+                if i >= len(argv):
+                    raise config_lib.ConfigError(name, "needs a value")
+            value = inline if eq else argv[i]
+            options["cfg" if name in ("--cfg", "-c") else "config_dir"] = value
+        elif arg.startswith("-") and "=" not in arg:
+            raise config_lib.ConfigError(
+                arg, "unknown option; allowed: --help, --cfg job, --config-dir DIR, -m"
+            )
+        else:
+            rest.append(arg)
+        i += 1
+    if options.get("cfg", "job") != "job":
+        raise config_lib.ConfigError("--cfg", f"{options['cfg']!r}: only `--cfg job` is supported")
+    return options, rest
+
+
+def _is_oom(err: BaseException) -> bool:
+    text = str(err)
+    return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     from amf_jax import sweep  # `-m`/`--multirun`, or resume= of a sweep: amf_jax/sweep.py
@@ -459,19 +740,50 @@ def main(argv: list[str] | None = None) -> int:
     if sweep.wants(argv):
         return sweep.main(argv)
     try:
-        cfg = check_resume(load_config(argv))
+        options, overrides = _options(argv)
+        config_dir = Path(options.get("config_dir") or CONFIG_DIR).expanduser().resolve()
+        _check_config_dir(config_dir)
+        if options.get("help"):
+            print(usage(config_dir))
+            return 0
+        cfg = check_resume(load_config(overrides, config_dir))
     except config_lib.ConfigError as err:
         print(f"amf_jax.train: bad config: {err}", file=sys.stderr)
         return 2
+    if "cfg" in options:
+        print(yaml.safe_dump(config_lib.to_dict(cfg), sort_keys=False), end="")
+        return 0
     try:
         train(cfg)
+    except config_lib.ConfigError as err:
+        print(f"amf_jax.train: bad config: {err}", file=sys.stderr)
+        return 2
+    except checkpoint.CheckpointError as err:
+        print(f"amf_jax.train: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"amf_jax.train: {_os_error(err)}", file=sys.stderr)
+        return 2
     except NonFiniteError as err:
         print(f"amf_jax.train: stopped: {err}", file=sys.stderr)
         return 3
     except Interrupted as err:
         print(f"amf_jax.train: {err}", file=sys.stderr)
         return 128 + err.signum
+    except Exception as err:
+        if not _is_oom(err):
+            raise
+        first = str(err).strip().splitlines()[0][:160]
+        print(f"amf_jax.train: out of device memory ({first}). {OOM_FIX}", file=sys.stderr)
+        return 2
     return 0
+
+
+def _os_error(err: OSError) -> str:
+    """One line for a file error: what failed and on which path."""
+    if err.filename is not None:
+        return f"cannot use {err.filename}: {err.strerror or type(err).__name__}"
+    return str(err).splitlines()[0] if str(err) else type(err).__name__
 
 
 class _CallableModule(types.ModuleType):

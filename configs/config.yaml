@@ -1,6 +1,8 @@
-# amf_jax main config. `python -m amf_jax.train env=ant method=amf preset=smoke seed=3 ...`
-# Group choices: env (hopper, walker2d, ant, halfcheetah, humanoid, inverted_pendulum),
-# method (amf, ppo), preset (paper, smoke). The preset is applied after this file.
+# amf_jax main config: `python -m amf_jax.train env=ant method=amf preset=smoke seed=3 ...`
+# (`python -m amf_jax.train --help` lists the choices, `--cfg job` prints the composed config).
+# Group choices: env (hopper, walker2d, ant, halfcheetah, humanoid, inverted_pendulum);
+# method (amf, amf_mse, amf_nn, curiosity, disagreement, hashing, infogain, module, ppo,
+# surprise); preset (paper, fast, smoke). The preset is applied after this file.
 defaults:
   - _self_
   - env: hopper
@@ -16,9 +18,10 @@ unroll_length: 128
 run_dir: runs/${env.name}_${method.name}_s${seed}
 replay_capacity: 1100000     # App. D: 1.1M, FIFO
 warmup_batches: 40           # App. D: B = 40 batches of the initial policy before training
-log_every: 5                 # iterations per jitted chunk (rounded down to divide the total)
+log_every: 5                 # iterations per chunk (the warm-up's and the run's last may be shorter)
 resume: ""                   # a run directory: continue it from its latest checkpoint
-checkpoint_every: 1          # chunks between checkpoints (and one at the end)
+checkpoint_every: 1          # at least this many chunks between checkpoints ...
+checkpoint_minutes: 5        # ... and this many minutes (0: every checkpoint_every chunks)
 keep_checkpoints: 3          # the newest N checkpoints are kept
 progress: auto               # auto (a bar on a terminal, plain lines otherwise) | bar | lines | off
 

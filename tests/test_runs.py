@@ -7,6 +7,7 @@ subprocess): 2 warm-up + 40 training iterations of 128 env steps, chunks of 2 it
 import io
 import json
 import os
+import shutil
 import signal
 import struct
 import subprocess
@@ -21,7 +22,8 @@ from amf_jax import logging as log_lib
 from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 
-ARGS = ["env=hopper", "method=amf", "preset=smoke", "total_steps=5120"]
+# checkpoint_minutes=0: a checkpoint at every chunk boundary, not every 5 minutes.
+ARGS = ["env=hopper", "method=amf", "preset=smoke", "total_steps=5120", "checkpoint_minutes=0"]
 TOTAL = 42  # iterations, warm-up included
 # (rtol, atol) of seed 0 of a num_seeds=2 run against the one-seed run (alpha crosses zero).
 CLOSE = {
@@ -167,6 +169,38 @@ def test_interrupted_then_resumed_run_writes_the_uninterrupted_rows(
     assert _without_wall_clock(got) == _without_wall_clock(want)
     starts = json.loads((run_dir / "run_info.json").read_text())["starts"]
     assert [s["resumed_at_iteration"] for s in starts] == [None, stopped_at]
+
+
+@pytest.mark.slow
+def test_chunks_of_another_length_write_the_same_rows(reference, tmp_path):
+    # log_every=3: chunks of 2 (the warm-up), 13 x 3 and a last one of 1, one compiled
+    # program for all sizes, against the reference's 21 chunks of 2: the same rows, bit for bit.
+    run_dir = tmp_path / "run"
+    proc = _cli(*ARGS, "log_every=3", "progress=lines", f"run_dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "3 per chunk" in proc.stdout and "it 41/42" in proc.stdout and "it 42/42" in proc.stdout
+    assert _without_wall_clock(_rows(run_dir)) == _without_wall_clock(_rows(reference))
+    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [38, 41, 42]
+
+
+@pytest.mark.slow
+def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(reference, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(reference, run_dir)
+    for path in (run_dir / "checkpoints" / str(TOTAL) / "state").rglob("*"):
+        if path.is_file() and path.parent.name == "d":  # truncate every data file
+            path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    proc = _cli(f"resume={run_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = next(x for x in proc.stderr.splitlines() if "is damaged" in x)
+    assert line.startswith(f"amf_jax.train: checkpoint {TOTAL} is damaged (")
+    assert line.endswith(
+        f"moved to {run_dir}/damaged_checkpoints/{TOTAL}, resuming from {TOTAL - 2}"
+    )
+    assert f"resumed at iteration {TOTAL - 2}" in proc.stdout
+    # The two iterations after the fallback are recomputed: the rows equal the reference's.
+    assert _without_wall_clock(_rows(run_dir)) == _without_wall_clock(_rows(reference))
+    assert checkpoint.latest_step(run_dir) == TOTAL
 
 
 @pytest.mark.slow

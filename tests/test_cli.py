@@ -1,0 +1,222 @@
+"""The command line's conventions and errors (issue 21, items 3, 4, 5, 8): `--help`,
+`--cfg job`, unknown options, unusable run directories, resume overrides composed on the run's
+own config, a damaged run config and out-of-memory: one line and exit 2, never a traceback.
+No physics is compiled here: every error is found before the trainer is built.
+"""
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from amf_jax import config as config_lib
+from amf_jax import train
+
+
+def _main(capsys, *argv) -> tuple[int, str, str]:
+    rc = train.main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.mark.parametrize("flag", ["--help", "-h"])
+def test_help_lists_every_group_choice_and_the_main_keys(capsys, flag):
+    rc, out, err = _main(capsys, flag)
+    assert rc == 0 and err == ""
+    assert out.startswith("usage: python -m amf_jax.train ")
+    for group in train.GROUPS:
+        for choice in train.group_choices(group):
+            assert choice in out, (group, choice)
+    assert "(default hopper)" in out and "(default amf)" in out and "(default paper)" in out
+    for key in train.HELP_KEYS:
+        assert f"\n  {key}=" in out, key
+    assert "checkpoint_minutes=5" in out and "--cfg job" in out
+    assert max(len(line) for line in out.splitlines()) <= 80
+
+
+def test_help_from_a_real_process_is_quiet_and_exits_0():
+    proc = subprocess.run(
+        [sys.executable, "-m", "amf_jax.train", "--help"], capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and proc.stderr == ""
+    # mujoco.mjx's "Failed to import warp" is silenced (amf_jax/envs.py).
+    assert proc.stdout.startswith("usage: ") and "warp" not in proc.stdout
+
+
+def test_cfg_job_prints_the_composed_config_with_the_overrides(capsys):
+    rc, out, err = _main(capsys, "--cfg", "job", "env=ant", "ppo.clip=0.3", "seed=4")
+    assert rc == 0 and err == ""
+    printed = yaml.safe_load(out)
+    want = config_lib.to_dict(train.load_config(["env=ant", "ppo.clip=0.3", "seed=4"]))
+    assert printed == yaml.safe_load(yaml.safe_dump(want))
+    assert printed["env"]["name"] == "ant" and printed["total_steps"] == 1_000_000
+    assert printed["ppo"]["clip"] == 0.3 and printed["run_dir"] == "runs/ant_amf_s4"
+
+
+@pytest.mark.parametrize(
+    "argv, key, says",
+    [
+        (["--cfg", "hydra"], "--cfg", "only `--cfg job` is supported"),
+        (["--cfg"], "--cfg", "needs a value"),
+        (["--verbose"], "--verbose", "unknown option; allowed: --help, --cfg job"),
+        (["--config-dir", "/nonexistent/cfg"], "config_dir", "/nonexistent/cfg has no config.yaml"),
+    ],
+)
+def test_bad_options_are_one_line_exit_2(capsys, argv, key, says):
+    rc, out, err = _main(capsys, *argv)
+    assert rc == 2 and out == ""
+    line = _one_line(err)
+    assert line.startswith(f"amf_jax.train: bad config: {key}: ") and says in line
+
+
+def test_a_copy_of_the_configs_with_edits_is_used_by_config_dir(tmp_path, capsys):
+    copy = tmp_path / "cfg"
+    shutil.copytree(train.CONFIG_DIR, copy)
+    (copy / "env" / "hopper.yaml").write_text(
+        (copy / "env" / "hopper.yaml").read_text().replace("delay: 40", "delay: 7")
+    )
+    rc, out, _ = _main(capsys, "--config-dir", str(copy), "--cfg", "job")
+    assert rc == 0 and yaml.safe_load(out)["env"]["delay"] == 7
+    assert train.load_config([]).env.delay == 40
+
+
+@pytest.mark.parametrize(
+    "run_dir, says",
+    [
+        ("/proc/forbidden", "cannot use /proc/forbidden: No such file or directory"),
+        ("/dev/null/x", "cannot use /dev/null/x: Not a directory"),
+        ("FILE", "run_dir FILE is a file, not a directory"),
+    ],
+    ids=["proc", "dev-null", "file"],
+)
+def test_unusable_run_dir_is_one_line_exit_2(tmp_path, capsys, run_dir, says):
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("not a run")
+    run_dir = run_dir.replace("FILE", str(a_file))
+    says = says.replace("FILE", str(a_file))
+    rc, _, err = _main(capsys, "preset=smoke", f"run_dir={run_dir}", "progress=off")
+    assert rc == 2
+    assert _one_line(err) == f"amf_jax.train: {says}"
+    assert a_file.read_text() == "not a run"
+
+
+def _saved_run(tmp_path, overrides) -> str:
+    """A run directory holding only the config.yaml a run of `overrides` writes."""
+    cfg = train.load_config(overrides)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(yaml.safe_dump(config_lib.to_dict(cfg), sort_keys=False))
+    return str(run)
+
+
+def _refusal(overrides) -> str:
+    with pytest.raises(config_lib.ConfigError) as err:
+        train.check_resume(train.load_config(overrides))
+    return str(err.value)
+
+
+def test_resume_overrides_are_composed_on_the_runs_config_and_name_only_what_changed(tmp_path):
+    run = _saved_run(tmp_path, ["env=ant", "method=ppo", "total_steps=4096", "seed=3"])
+    message = _refusal([f"resume={run}", "ppo.clip=0.3"])
+    assert message == (
+        f"resume: {run} was trained with a different config: ppo.clip (run: 0.2, now: 0.3)"
+    )
+    # The run's own values and host-loop keys: no refusal, the run's config.
+    cfg = train.check_resume(
+        train.load_config([f"resume={run}", "env=ant", "ppo.clip=0.2", "checkpoint_minutes=1"])
+    )
+    assert (cfg.env.name, cfg.method.name, cfg.total_steps, cfg.seed) == ("ant", "ppo", 4096, 3)
+    assert cfg.checkpoint_minutes == 1.0 and cfg.run_dir == run
+    # Another env: what that choice changes (its name, beta, budget ...), nothing else.
+    message = _refusal([f"resume={run}", "env=hopper"])
+    assert "env.name (run: ant, now: hopper)" in message
+    assert "env.beta (run: " in message and "seed" not in message
+    # total_steps is ${env.budget} in config.yaml: another env brings its budget.
+    assert "total_steps (run: 4096, now: 3000000)" in message
+    assert "method." not in message and "ppo." not in message
+
+
+def test_resume_of_a_damaged_run_config_is_one_line_exit_2(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text("seed: [unclosed\n")
+    rc, _, err = _main(capsys, f"resume={run}")
+    assert rc == 2
+    line = _one_line(err)
+    assert line.startswith(f"amf_jax.train: bad config: resume: cannot read {run}/config.yaml: ")
+    (run / "config.yaml").write_text("just text\n")
+    rc, _, err = _main(capsys, f"resume={run}")
+    assert rc == 2 and "is not a run's config" in _one_line(err)
+
+
+def test_out_of_device_memory_is_one_line_with_the_fix(monkeypatch, capsys):
+    def oom(cfg, verbose=True):
+        raise RuntimeError(
+            "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 61203283968 bytes.\n"
+            "BufferAssignment OOM Debugging.\n..."
+        )
+
+    monkeypatch.setattr(train, "train", oom)
+    rc, _, err = _main(capsys, "preset=smoke")
+    assert rc == 2
+    line = _one_line(err)
+    assert line.startswith("amf_jax.train: out of device memory (RESOURCE_EXHAUSTED: Out of")
+    assert (
+        "XLA_PYTHON_CLIENT_MEM_FRACTION=" in line and "XLA_PYTHON_CLIENT_PREALLOCATE=false" in line
+    )
+
+
+def test_other_runtime_errors_are_not_hidden(monkeypatch):
+    def broken(cfg, verbose=True):
+        raise RuntimeError("something else")
+
+    monkeypatch.setattr(train, "train", broken)
+    with pytest.raises(RuntimeError, match="something else"):
+        train.main(["preset=smoke"])
+
+
+@pytest.mark.parametrize(
+    "done, want",
+    [(0, 5), (35, 5), (38, 2), (40, 5), (525, 4), (528, 1)],
+)
+def test_chunks_keep_log_every_and_stop_at_the_end_of_the_warm_up_and_the_run(done, want):
+    # env=ant at the paper's sizes: 40 warm-up + 489 training iterations = 529, log_every=5.
+    assert train.chunk_size(done, 529, 40, 5) == want
+    sizes, at = [], 0
+    while at < 529:
+        sizes.append(train.chunk_size(at, 529, 40, 5))
+        at += sizes[-1]
+    assert sizes == [5] * 8 + [5] * 97 + [4]
+
+
+@pytest.mark.parametrize(
+    "every, minutes, chunks, seconds, due",
+    [
+        (1, 5.0, 1, 299.0, False),
+        (1, 5.0, 1, 300.0, True),
+        (1, 0.0, 1, 0.0, True),
+        (10, 0.0, 9, 1e6, False),
+        (10, 0.0, 10, 0.0, True),
+        (10, 1.0, 10, 59.0, False),
+    ],
+)
+def test_a_checkpoint_is_due_when_both_chunks_and_minutes_have_passed(
+    every, minutes, chunks, seconds, due
+):
+    cfg = config_lib.TrainConfig(checkpoint_every=every, checkpoint_minutes=minutes)
+    assert train._checkpoint_due(cfg, chunks, seconds) is due
+
+
+def test_negative_checkpoint_minutes_is_a_bad_config(capsys):
+    rc, _, err = _main(capsys, "checkpoint_minutes=-1")
+    assert rc == 2
+    assert _one_line(err) == "amf_jax.train: bad config: checkpoint_minutes: must be >= 0, got -1.0"
