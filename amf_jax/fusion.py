@@ -7,7 +7,7 @@ Two entry points share one numerically careful core:
 * :func:`alpha_fuse` is the form the method uses on intrinsic rewards that may be negative
   (footnote 1, App. E): f_α(r) = −log α-mean(exp(−r)) = −(1/c)[logsumexp(−c·r) − log K] with
   c = (1 − α)/2, and f_α(r) = mean(r) at c = 0. Because of the decreasing input map
-  exp(−r), α → +∞ gives max r and α → −∞ gives min r (DESIGN.md §1.3).
+  exp(−r), α → +∞ gives max r and α → −∞ gives min r (docs/design.md §1.3).
 
 Both are evaluated through logs, centred on the mean of the logs: with u = log x, μ = mean(u)
 and d = u − μ,
@@ -86,7 +86,7 @@ def alpha_mean(x: jax.Array, alpha: jax.Array, axis: int = 0) -> jax.Array:
 
 
 def alpha_fuse(r: jax.Array, alpha: jax.Array, axis: int = 0) -> jax.Array:
-    """α-fusion of K real values through exp(−r) (paper footnote 1, App. E; DESIGN.md §1.3).
+    """α-fusion of K real values through exp(−r) (paper footnote 1, App. E; docs/design.md §1.3).
 
     f_α(r) = −log α-mean(exp(−r)) = −(1/c)·[logsumexp_j(−c·r_j) − log K], c = (1 − α)/2,
     with f_1(r) = mean_j r_j. α → +∞ gives max_j r_j, α → −∞ gives min_j r_j, and f_α is

@@ -81,7 +81,7 @@ class _GaussianPolicy(nn.Module):
 
 
 def make_policy(obs_size: int, action_size: int, hidden: Sequence[int] = (64, 64)) -> Network:
-    """Gaussian policy with a state-independent log-std initialised to 0 (DESIGN.md §1.4).
+    """Gaussian policy with a state-independent log-std initialised to 0 (docs/design.md §1.4).
 
     `apply(params, obs [..., O]) -> (mean [..., A], log_std [..., A])`.
     """

@@ -1,6 +1,6 @@
 """Jittable FIFO replay buffer of raw transitions (s, a, s') as a pytree of fixed-size arrays.
 
-The buffer stores raw observations; callers normalise at use (DESIGN.md §1, decisions).
+The buffer stores raw observations; callers normalise at use (docs/design.md §1, decisions).
 """
 
 from typing import NamedTuple

@@ -3,7 +3,7 @@
 name: inverted_pendulum
 delay: 40
 episode_length: 1000
-solver_iterations: 1         # MJX Newton iterations (DESIGN.md §5; brax's default is 4 for some)
+solver_iterations: 1         # MJX Newton iterations (docs/design.md §5; brax's default is 4 for some)
 ls_iterations: 4
 beta: 0.0001
 alpha_lr: 0.01
