@@ -164,7 +164,8 @@ def _resume_values(run_dir: Path, overrides: list[str], config_dir: Path) -> dic
     parsed = _parse_overrides(overrides)
     choices = [f"{o.key_or_group}={o.value()}" for o in parsed if o.key_or_group in GROUPS]
     if choices:
-        base = [f"env={values['env']['name']}", f"method={values['method']['name']}"]
+        run_method = (values.get("method") or {}).get("name", "amf")
+        base = [f"env={values['env'].get('name', 'hopper')}", f"method={run_method}"]
         before, after = (
             _leaves(_compose(base, config_dir)),
             _leaves(_compose(base + choices, config_dir)),
@@ -362,7 +363,10 @@ def _package_version() -> str:
 def _write_run_info(run_dir: Path, resumed_at: int | None) -> None:
     """`run_info.json`: package version, git commit, devices; one entry per start of the run."""
     path = run_dir / "run_info.json"
-    info = json.loads(path.read_text()) if resumed_at is not None and path.exists() else {}
+    try:  # a damaged run_info.json (a kill while writing it) starts a new list
+        info = json.loads(path.read_text()) if resumed_at is not None and path.exists() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        info = {}
     info.setdefault("starts", []).append(
         {
             "time": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
