@@ -53,7 +53,7 @@ def _traj(raw_obs, action, raw_next_obs):
     return trainer_lib.Trajectory(
         obs=raw_obs, raw_obs=raw_obs, action=action, env_action=action, log_prob=z, reward=z,
         termination=z, truncation=z, raw_next_obs=raw_next_obs, extrinsic=z,
-        episode_return=z, episode_length=z, done=z,
+        episode_return=z, episode_length=z, done=z, forward_velocity=z,
     )  # fmt: skip
 
 
