@@ -7,6 +7,13 @@ Writes PNGs (matplotlib, Agg):
   group of runs, one panel per environment (paper Fig. 2).
 - `alpha.png`: the meta-learned α against env steps, mean ± σ over seeds (Fig. 3a), for the
   groups that log `amf/alpha` and learn it.
+- `bonus.png`, for runs that log AMF's decomposition (issue 18): one row per group, one
+  column each for r^j's ensemble term log q_j − log γ_j, its learning progress
+  log P_j^(l) − log P_j^(l−1), the fraction of steps on which r^j is the largest, and
+  ‖φ_j‖², one line (mean ± σ over seeds) per model j.
+- `behaviour.png`: one row per group, one thin line per seed: the return, the mean forward
+  velocity per step, and the fraction of the last 100 episodes that reached the time limit,
+  so a seed standing still to the time limit is told apart from one that falls or moves.
 - `return_vs_k.png`, when runs of one environment differ in K (PPO counts as K = 0,
   surprise as K = 1, AMF with learned α as its `method.num_models`; static fusions and other
   methods are not on this axis): the final return (mean of each seed's last `FINAL_ROWS`
@@ -96,22 +103,36 @@ def _short(value) -> str:
     return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
 
-def curve(group: dict, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """(env_steps [T], mean [T], std [T], seeds) of metric `key` over the group's seeds, at
-    the env steps every seed reached; None (non-finite) values are left out of the mean."""
-    series = []
-    for rows in group["seeds"].values():
-        values = {
-            r["env_steps"]: np.nan if r.get(key) is None else float(r[key])
-            for r in rows
-            if key in r
-        }
-        series.append(values)
+def _value(row: dict, key: str, index: int | None) -> float:
+    value = row.get(key)
+    if index is not None or isinstance(value, list):
+        ok = isinstance(value, list) and index is not None and index < len(value)
+        value = value[index] if ok else None
+    return np.nan if value is None else float(value)
+
+
+def seed_series(group: dict, key: str, index: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(env_steps [T], values [seeds, T]) of metric `key` (element `index` of a list metric),
+    at the env steps every seed reached; None (non-finite) values are NaN."""
+    series = [
+        {r["env_steps"]: _value(r, key, index) for r in rows if key in r}
+        for rows in group["seeds"].values()
+    ]
     steps = sorted(set.intersection(*(set(s) for s in series))) if series else []
     y = np.array([[s[t] for t in steps] for s in series], dtype=float).reshape(len(series), -1)
+    return np.asarray(steps, dtype=float), y
+
+
+def curve(
+    group: dict, key: str, index: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(env_steps [T], mean [T], std [T], seeds) of metric `key` (element `index` of a list
+    metric) over the group's seeds, at the env steps every seed reached; None (non-finite)
+    values are left out of the mean."""
+    steps, y = seed_series(group, key, index)
     with np.errstate(invalid="ignore"), _quiet():
         mean, std = np.nanmean(y, axis=0), np.nanstd(y, axis=0)
-    return np.asarray(steps, dtype=float), mean, std, len(series)
+    return steps, mean, std, y.shape[0]
 
 
 def final_return(group: dict, rows: int = FINAL_ROWS) -> np.ndarray:
@@ -172,6 +193,59 @@ def _band_plot(plt, groups: list[dict], key: str, ylabel: str, path: Path) -> Pa
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+BONUS_PANELS = (
+    ("intrinsic/ensemble_term", "ensemble term log q_j − log γ_j"),
+    ("intrinsic/progress", "progress log P_j − log P_j^(l−1)"),
+    ("intrinsic/largest_fraction", "fraction of steps r^j is largest"),
+    ("model/param_norm_sq", "‖φ_j‖²"),
+)
+BEHAVIOUR_PANELS = (
+    ("episode_return", "return (last 100 episodes)"),
+    ("rollout/forward_velocity", "forward velocity per step"),
+    ("episode_time_limit", "episodes reaching the time limit"),
+)
+
+
+def _num_models(group: dict, key: str) -> int:
+    for rows in group["seeds"].values():
+        for r in rows:
+            if isinstance(r.get(key), list):
+                return len(r[key])
+    return 0
+
+
+def _grid_plot(plt, groups: list[dict], panels, path: Path, per_seed: bool) -> Path | None:
+    """One row per group that logs the second panel's key (the first's for a single panel),
+    one column per (key, title)."""
+    needs = panels[min(1, len(panels) - 1)][0]
+    groups = [g for g in groups if curve(g, needs)[0].size]
+    if not groups:
+        return None
+    fig, axes = plt.subplots(
+        len(groups), len(panels), figsize=(4.2 * len(panels), 2.9 * len(groups)), squeeze=False
+    )
+    for row, g in zip(axes, groups, strict=True):
+        env = g["config"].get("env.name", "?")
+        for ax, (key, title) in zip(row, panels, strict=True):
+            if per_seed:
+                x, y = seed_series(g, key)
+                for values in y:
+                    ax.plot(x, values, lw=0.8, alpha=0.7)
+            else:
+                for j in range(_num_models(g, key)):
+                    x, mean, std, _ = curve(g, key, j)
+                    (line,) = ax.plot(x, mean, lw=1.4, label=f"j = {j + 1}")
+                    ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+                ax.legend(fontsize=7)
+            ax.set_title(f"{env}, {g['label']}: {title}", fontsize=8)
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+            ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
@@ -259,6 +333,8 @@ def plot(run_dirs, out_dir: str | Path) -> list[Path]:
         ),
         _band_plot(plt, learns_alpha, "amf/alpha", "α", out_dir / "alpha.png"),
         _k_plot(plt, groups, out_dir / "return_vs_k.png"),
+        _grid_plot(plt, groups, BONUS_PANELS, out_dir / "bonus.png", per_seed=False),
+        _grid_plot(plt, groups, BEHAVIOUR_PANELS, out_dir / "behaviour.png", per_seed=True),
     ]
     return [p for p in paths if p is not None]
 

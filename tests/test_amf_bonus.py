@@ -15,7 +15,7 @@ from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 from amf_jax.intrinsic import amf
 
-O, A, T, E = 3, 2, 6, 4
+OBS, A, T, E = 3, 2, 6, 4
 
 
 def _numpy_log_probs(models, k, x, y):
@@ -30,23 +30,23 @@ def _numpy_log_probs(models, k, x, y):
 
 def test_decomposition_sums_to_rj_and_matches_scipy():
     cfg = train_mod.load_config(["env=hopper", "method=amf", "method.model.hidden=[8,8]"])
-    ensemble = amf.kld_ensemble(cfg, O, A, 2)
+    ensemble = amf.kld_ensemble(cfg, OBS, A, 2)
     models, _ = ensemble.init(jax.random.PRNGKey(0))
     prev, _ = ensemble.init(jax.random.PRNGKey(1))
     models = models._replace(log_std=models.log_std + jnp.array([[0.2], [-0.3]]))
     q = jnp.array([0.3, 0.7])
     state = amf.AMFState(models, prev, q, jnp.zeros(()))
     rng = np.random.default_rng(2)
-    obs = jnp.asarray(rng.normal(size=(T, E, O)))
+    obs = jnp.asarray(rng.normal(size=(T, E, OBS)))
     act = jnp.asarray(rng.uniform(-1, 1, size=(T, E, A)))
-    nxt = obs + 0.05 * jnp.asarray(rng.normal(size=(T, E, O)))
+    nxt = obs + 0.05 * jnp.asarray(rng.normal(size=(T, E, OBS)))
     z = jnp.zeros((T, E))
     traj = trainer_lib.Trajectory(
         obs=obs, raw_obs=obs, action=act, env_action=act, log_prob=z, reward=z,
         termination=z, truncation=z, raw_next_obs=nxt, extrinsic=z, episode_return=z,
         episode_length=z, done=z, forward_velocity=z,
     )  # fmt: skip
-    obs_stats = running_stats.RunningStats(jnp.ones(()), jnp.zeros((O,)), jnp.ones((O,)))
+    obs_stats = running_stats.RunningStats(jnp.ones(()), jnp.zeros((OBS,)), jnp.ones((OBS,)))
 
     d = jax.jit(ensemble.diagnostics)(state, traj, obs_stats)
     r_j = jax.jit(ensemble.reward_input)(state, traj, obs_stats)  # [K, T, E]
@@ -55,8 +55,8 @@ def test_decomposition_sums_to_rj_and_matches_scipy():
         d["intrinsic/ensemble_term"] + d["intrinsic/progress"], r_j.mean(axis=(1, 2)), rtol=1e-5
     )
     # Against SciPy: log q_j − log γ_j and log P_j^(l) − log P_j^(l−1).
-    x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).reshape(T * E, O + A)
-    y = np.asarray(nxt).reshape(T * E, O)
+    x = np.concatenate([np.asarray(obs), np.asarray(act)], -1).reshape(T * E, OBS + A)
+    y = np.asarray(nxt).reshape(T * E, OBS)
     lp = np.stack([_numpy_log_probs(models, k, x, y) for k in range(2)])
     lp_prev = np.stack([_numpy_log_probs(prev, k, x, y) for k in range(2)])
     w = np.asarray(q)[:, None] * np.exp(lp)

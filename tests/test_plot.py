@@ -114,3 +114,38 @@ def test_k_axis_has_learned_alpha_only_and_never_pools_two_experiments(tmp_path,
 def test_missing_metrics_is_an_error(tmp_path, capsys):
     assert plot.main([str(tmp_path)]) == 2
     assert "no metrics.jsonl" in capsys.readouterr().err
+
+
+def test_bonus_and_behaviour_plots_from_list_metrics(tmp_path):
+    run = _run(tmp_path / "amf", "amf", 2, [0, 1])
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    for r in rows:  # model j's ensemble term = (j + 1) * (seed + 1) * iteration
+        s, i = r["seed"], r["iteration"]
+        r["intrinsic/ensemble_term"] = [1.0 * (s + 1) * i, 2.0 * (s + 1) * i]
+        r["intrinsic/progress"] = [0.1, None if s == 0 else 0.3]
+        r["intrinsic/largest_fraction"] = [0.25, 0.75]
+        r["model/param_norm_sq"] = [10.0, 20.0]
+        r["rollout/forward_velocity"] = 0.5 * s
+        r["episode_time_limit"] = None if i == 1 else 1.0 - s
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (group,) = plot.group_runs([run])
+    _, mean, std, n = plot.curve(group, "intrinsic/ensemble_term", 1)
+    assert n == 2
+    np.testing.assert_allclose(mean, 3.0 * np.arange(1, 5))  # 2 * mean(seed + 1) * i
+    np.testing.assert_allclose(std, 1.0 * np.arange(1, 5))
+    _, progress, _, _ = plot.curve(group, "intrinsic/progress", 1)
+    np.testing.assert_allclose(progress, 0.3)  # seed 0's None left out
+    x, y = plot.seed_series(group, "episode_time_limit")
+    assert y.shape == (2, 4) and np.isnan(y[:, 0]).all()
+    np.testing.assert_allclose(y[:, 1:], [[1.0] * 3, [0.0] * 3])
+    paths = plot.plot([run], tmp_path / "p")
+    assert sorted(p.name for p in paths) == [
+        "alpha.png",
+        "behaviour.png",
+        "bonus.png",
+        "learning_curves.png",
+    ]
+    # Runs without the new metrics (the committed ones) get neither plot.
+    assert "bonus.png" not in {
+        p.name for p in plot.plot([_run(tmp_path / "old", "amf", 2, [0])], tmp_path / "q")
+    }
