@@ -54,6 +54,21 @@ SECTIONS = {
     ),
     "diag_platform": (["hopper_amf_cpu", "hopper_amf"], "hopper_amf_cpu"),
     "fig3a_halfcheetah": (["halfcheetah_amf"], None),
+    # Issue 18, "What drives AMF's bonus": the faithful defaults, eq. 16 held inside J, the
+    # first version's defaults, surprise and PPO, all on one GPU.
+    **{
+        f"bonus_{env}": (
+            [
+                f"{env}_amf_faithful",
+                f"{env}_amf_faithful_hold",
+                f"{env}_amf_first_version",
+                f"{env}_surprise_faithful",
+                f"{env}_ppo_gpu",
+            ],
+            f"{env}_amf_faithful",
+        )
+        for env in ("hopper", "walker2d")
+    },
     "fig3bd_walker2d": (
         [
             "walker2d_amf",
@@ -155,6 +170,43 @@ def _last(rows_by_seed: dict, key: str) -> np.ndarray:
     )
 
 
+def _last_list(rows_by_seed: dict, key: str) -> np.ndarray | None:
+    """Each seed's last logged list value of `key`, [seeds, K]; None if no seed logs it."""
+    last = [
+        next((r[key] for r in reversed(rows) if r.get(key)), None) for rows in rows_by_seed.values()
+    ]
+    last = [v for v in last if v is not None]
+    return np.asarray(last, dtype=float) if last else None
+
+
+def _behaviour_cells(rows_by_seed: dict) -> list[str]:
+    """Forward velocity per step and the fraction of the last 100 episodes that reached the
+    time limit (mean ± σ over seeds, last rows); AMF's smallest mixing weight (mean over seeds,
+    and the seeds with q one-hot to 1e-3); the mean over seeds of the ensemble term and the
+    progress of the model whose r^j is the largest most often. Empty where not logged (the runs
+    made before these metrics existed)."""
+    cells = []
+    for key, fmt in (("rollout/forward_velocity", ".2f"), ("episode_time_limit", ".2f")):
+        x = _last(rows_by_seed, key)
+        cells.append(_mean_std(x, fmt) if np.isfinite(x).any() else "")
+    q = _last_list(rows_by_seed, "amf/q")
+    if q is not None and q.shape[1] > 1:
+        q_min = q.min(axis=1)
+        cells.append(f"{q_min.mean():.3f} ({int((q_min < 1e-3).sum())}/{len(q_min)} one-hot)")
+    else:
+        cells.append("")
+    ens = _last_list(rows_by_seed, "intrinsic/ensemble_term")
+    prog = _last_list(rows_by_seed, "intrinsic/progress")
+    top = _last_list(rows_by_seed, "intrinsic/largest_fraction")
+    if ens is not None and prog is not None and top is not None and ens.shape[1] > 1:
+        j = np.argmax(top, axis=1)  # per seed, the model that sets the bonus most often
+        rows = np.arange(len(j))
+        cells.append(f"{ens[rows, j].mean():.2f} / {prog[rows, j].mean():.2f}")
+    else:
+        cells.append("")
+    return cells
+
+
 def _wall(run_dir: Path) -> dict:
     path = run_dir / "wall.json"
     return json.loads(path.read_text()) if path.exists() else {}
@@ -182,6 +234,10 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
         "episode length",
         "extrinsic reward / step",
         "r_int (normalised)",
+        "forward velocity",
+        "time-limit episodes",
+        "min q",
+        "ensemble term / progress",
         "α",
         "wall",
         "device (runs sharing it)",
@@ -213,6 +269,7 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
             f"{np.nanmean(_last(rows_by_seed, 'episode_length')):.0f}",
             f"{np.nanmean(_last(rows_by_seed, 'rollout/extrinsic_mean')):.2f}",
             f"{np.nanmean(_last(rows_by_seed, 'intrinsic/reward_mean')):.3f}",
+            *_behaviour_cells(rows_by_seed),
             _mean_std(alpha, ".1f") if learns else "",
             when,
             dev,

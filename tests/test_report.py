@@ -254,3 +254,29 @@ def test_resume_starts_afresh_without_a_checkpoint_and_resumes_a_killed_orchestr
     assert wall["finished"] and not wall["wall_s_complete"]
     assert wall["segments"][0]["wall_s"] is None
     assert wall["wall_s"] == wall["segments"][1]["wall_s"]
+
+
+def test_behaviour_columns_from_the_last_rows(tmp_path):
+    run = _run(tmp_path / "runs" / "h_amf", "amf", [10.0, 12.0], 2000)
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    for r in rows:
+        s = r["seed"]
+        r["rollout/forward_velocity"] = 0.5 + s  # last rows: 0.5, 1.5
+        r["episode_time_limit"] = 1.0 - s
+        r["amf/q"] = [0.2, 0.8] if s == 0 else [1.0, 0.0]  # seed 1 one-hot
+        r["intrinsic/ensemble_term"] = [3.0, 0.1 * (s + 1)]
+        r["intrinsic/progress"] = [0.5, 0.02]
+        r["intrinsic/largest_fraction"] = [0.9, 0.1] if s == 0 else [0.2, 0.8]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    header, _, row = report.section_table(["h_amf"], None, tmp_path / "runs").splitlines()
+    cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+    assert cells["forward velocity"] == "1.00 ± 0.50"
+    assert cells["time-limit episodes"] == "0.50 ± 0.50"
+    assert cells["min q"] == "0.100 (1/2 one-hot)"
+    # seed 0: model 1 largest -> (3.0, 0.5); seed 1: model 2 -> (0.2, 0.02); means over seeds.
+    assert cells["ensemble term / progress"] == "1.60 / 0.26"
+    # A run made before these metrics has empty cells, not NaN.
+    _run(tmp_path / "runs" / "h_old", "amf", [1.0], 1000)
+    header, _, row = report.section_table(["h_old"], None, tmp_path / "runs").splitlines()
+    old = dict(zip(header.strip("| ").split(" | "), row.strip("|").split("|"), strict=True))
+    assert old["forward velocity"].strip() == "" and old["min q"].strip() == ""
