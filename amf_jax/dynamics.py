@@ -80,6 +80,9 @@ class DynamicsConfig:
     schedule: str = "phase"  # "phase": others and q held at l-1 for the phase | "step"
     init: str = "orthogonal"  # "orthogonal" (hidden sqrt(2), output out_init_scale) | "glorot"
     out_init_scale: float = 0.01
+    # Speed options of the trust-region step (trust_region_step's docstring):
+    line_search: str = "auto"  # "parallel" (all candidates at once) | "sequential" | "auto"
+    fisher_every: int = 1  # Fisher-vector products on every n-th sample (authors' code: 5)
 
 
 class EnsembleParams(NamedTuple):
@@ -331,6 +334,42 @@ def _kl_fisher(params: EnsembleParams, x: jax.Array, unravel):
     return fvp
 
 
+LINE_SEARCHES = ("auto", "parallel", "sequential")
+
+
+def _backtrack_parallel(objective, kl, flat0, obj0, full_step, direction, cfg: DynamicsConfig):
+    """Every candidate flat0 + (r^n·full_step)·direction, n < backtrack_iters, at once (a
+    vmap); the first acceptable one. -> (accepted [], params [P], kl [], objective [])."""
+    fractions = cfg.backtrack_ratio ** jnp.arange(cfg.backtrack_iters, dtype=flat0.dtype)
+    candidates = flat0 + (fractions * full_step)[:, None] * direction
+    objs = jax.vmap(objective)(candidates)
+    kls = jax.vmap(kl)(candidates)
+    ok = (kls <= cfg.accept_ratio * cfg.kappa) & (objs > obj0) & jnp.isfinite(objs + kls)
+    first = jnp.argmax(ok)
+    return jnp.any(ok), candidates[first], kls[first], objs[first]
+
+
+def _backtrack_sequential(objective, kl, flat0, obj0, full_step, direction, cfg: DynamicsConfig):
+    """The same search as :func:`_backtrack_parallel` as a `lax.while_loop` that stops at the
+    first acceptable candidate: on a CPU that is one evaluation where the first is taken."""
+
+    def cond(carry):
+        n, accepted = carry[:2]
+        return (n < cfg.backtrack_iters) & ~accepted
+
+    def body(carry):
+        n = carry[0]
+        fraction = cfg.backtrack_ratio ** n.astype(flat0.dtype)
+        candidate = flat0 + (fraction * full_step) * direction
+        obj, kl_n = objective(candidate), kl(candidate)
+        ok = (kl_n <= cfg.accept_ratio * cfg.kappa) & (obj > obj0) & jnp.isfinite(obj + kl_n)
+        return n + 1, ok, candidate, kl_n, obj
+
+    init = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), flat0, obj0 * 0.0, obj0)
+    _, accepted, candidate, kl_n, obj = jax.lax.while_loop(cond, body, init)
+    return accepted, candidate, kl_n, obj
+
+
 def trust_region_step(
     params: EnsembleParams,
     x: jax.Array,
@@ -349,40 +388,55 @@ def trust_region_step(
     backtracking by `backtrack_ratio`; the first candidate with KL ≤ accept_ratio·κ and a
     strictly larger objective is taken, else the old parameters are kept.
 
+    Speed options (the same math unless said): ``cfg.line_search="parallel"`` evaluates all
+    `backtrack_iters` candidates at once (a vmap; a fixed cost that suits a GPU),
+    ``"sequential"`` one after the other in a `lax.while_loop` until one is accepted (the
+    first one is taken on ~every step at κ = 0.001, so on a CPU that is 1 evaluation instead
+    of 10; the candidates are the same numbers, their objective and KL may differ from the
+    batched evaluation in the last bit), ``"auto"`` (default) sequential on CPU, parallel
+    elsewhere. ``cfg.fisher_every = n > 1`` takes F (in CG and in sᵀFs) on every n-th sample
+    of the minibatch only, as the authors' TRPO code did with n = 5: a different, cheaper
+    estimate of the same Fisher, not the default.
+
     Args:
       params: model i (no K axis); x [M, I], y [M, O]; log_q []; log_others [M].
-      cfg: kappa, c_reg, cg_iters, cg_damping, backtrack_iters, backtrack_ratio, accept_ratio.
+      cfg: kappa, c_reg, cg_iters, cg_damping, backtrack_iters, backtrack_ratio, accept_ratio,
+        line_search, fisher_every.
 
     Returns:
       (new model i, TrustRegionInfo).
     """
+    if cfg.line_search not in LINE_SEARCHES or cfg.fisher_every < 1:
+        raise ValueError(
+            f"line_search must be one of {LINE_SEARCHES} (got {cfg.line_search!r}) and "
+            f"fisher_every >= 1 (got {cfg.fisher_every})"
+        )
     flat0, unravel = ravel_pytree(params)
     old = jax.lax.stop_gradient(params)
     objective = lambda f: member_objective(unravel(f), x, y, log_q, log_others, cfg.c_reg)
     kl = lambda f: _member_mean_kl(unravel(f), old, x)
 
     obj0, grad = jax.value_and_grad(objective)(flat0)
-    fisher = _kl_fisher(old, x, unravel)
+    fisher = _kl_fisher(old, x[:: cfg.fisher_every], unravel)
     fvp = lambda v: fisher(v) + cfg.cg_damping * v
     direction = _conjugate_gradient(fvp, grad, cfg.cg_iters)
     shs = direction @ fvp(direction)
     ok_shs = shs > 1e-20
     full_step = jnp.where(ok_shs, jnp.sqrt(2.0 * cfg.kappa / jnp.where(ok_shs, shs, 1.0)), 0.0)
 
-    fractions = cfg.backtrack_ratio ** jnp.arange(cfg.backtrack_iters, dtype=flat0.dtype)
-    candidates = flat0 + (fractions * full_step)[:, None] * direction
-    objs = jax.vmap(objective)(candidates)
-    kls = jax.vmap(kl)(candidates)
-    ok = (kls <= cfg.accept_ratio * cfg.kappa) & (objs > obj0) & jnp.isfinite(objs + kls)
-    first = jnp.argmax(ok)
-    accepted = jnp.any(ok)
-    new_flat = jnp.where(accepted, candidates[first], flat0)
+    sequential = cfg.line_search == "sequential" or (
+        cfg.line_search == "auto" and jax.default_backend() == "cpu"
+    )
+    search = _backtrack_sequential if sequential else _backtrack_parallel
+    accepted, new_flat, kl_new, obj_new = search(
+        objective, kl, flat0, obj0, full_step, direction, cfg
+    )
     info = TrustRegionInfo(
         accepted=accepted,
-        kl=jnp.where(accepted, kls[first], 0.0),
-        improvement=jnp.where(accepted, objs[first] - obj0, 0.0),
+        kl=jnp.where(accepted, kl_new, 0.0),
+        improvement=jnp.where(accepted, obj_new - obj0, 0.0),
     )
-    return unravel(new_flat), info
+    return unravel(jnp.where(accepted, new_flat, flat0)), info
 
 
 def _cross_log_probs(params: EnsembleParams, x: jax.Array, y: jax.Array) -> jax.Array:

@@ -2,7 +2,10 @@
 
 Defaults are the paper's sizes (App. D): K = 2 models, each with its own batch of L' = 2048,
 N' = 4 epochs of minibatches of 64 (128 steps per model), Hopper-sized input I = 11 + 3 and
-output O = 11. Both optimisers are timed: the trust-region step (the default) and Adam.
+output O = 11. Both optimisers are timed: the trust-region step (the default) and Adam, and
+trust-region variants named `trust_region:<line_search>[:fisher<n>]` (DynamicsConfig's
+`line_search` and `fisher_every`), e.g. `--optimizers trust_region:parallel
+trust_region:sequential trust_region:sequential:fisher5`.
 
     python benchmarks/bench_model_update.py                # CPU -> results/model_update_cpu.json
     python benchmarks/bench_model_update.py --seeds 10     # 10 seeds vmapped in one program
@@ -36,7 +39,12 @@ def _parse() -> argparse.Namespace:
     parser.add_argument("--in-size", type=int, default=14, help="Hopper: 11 obs + 3 actions")
     parser.add_argument("--out-size", type=int, default=11)
     parser.add_argument("--seeds", type=int, default=1, help="seeds vmapped in one program")
-    parser.add_argument("--optimizers", nargs="+", default=["trust_region", "adam"])
+    parser.add_argument(
+        "--optimizers",
+        nargs="+",
+        default=["trust_region", "adam"],
+        help="adam | trust_region[:auto|parallel|sequential][:fisher<n>]",
+    )
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--out", default=None, help="JSON path (default: per platform)")
     return parser.parse_args()
@@ -52,13 +60,29 @@ def _inputs(key, cfg: dynamics.DynamicsConfig, in_size: int, out_size: int):
     return params, q, x, y
 
 
+def _variant(base: dynamics.DynamicsConfig, name: str) -> dynamics.DynamicsConfig:
+    """`adam`, or `trust_region[:<line_search>][:fisher<n>]`."""
+    optimizer, *options = name.split(":")
+    cfg = dataclasses.replace(base, optimizer=optimizer)
+    for option in options:
+        if option.startswith("fisher"):
+            cfg = dataclasses.replace(cfg, fisher_every=int(option[len("fisher") :]))
+        else:
+            cfg = dataclasses.replace(cfg, line_search=option)
+    return cfg
+
+
 def _bench(cfg: dynamics.DynamicsConfig, args: argparse.Namespace) -> dict:
     def make(key):
         key_data, key_update = jax.random.split(key)
         params, q, x, y = _inputs(key_data, cfg, args.in_size, args.out_size)
-        return params, q, x, y, key_update
+        # schedule="phase"'s fresh EM batch: model 0's batch rolled by half (same distribution)
+        em = (jnp.roll(x[0], cfg.batch_size // 2, axis=0), jnp.roll(y[0], cfg.batch_size // 2, 0))
+        return params, q, x, y, key_update, em
 
-    fn = lambda params, q, x, y, key: dynamics.update(params, q, x, y, key, cfg)
+    def fn(params, q, x, y, key, em):
+        return dynamics.update(params, q, x, y, key, cfg, em_batch=em)
+
     if args.seeds > 1:
         fn = jax.vmap(fn)
         make = jax.vmap(make)
@@ -77,12 +101,13 @@ def _bench(cfg: dynamics.DynamicsConfig, args: argparse.Namespace) -> dict:
     t2 = time.perf_counter()
     out = jax.block_until_ready(compiled(*inputs))  # first call, not counted
 
-    times = []
+    times, cpu_times = [], []
     for i in range(args.repeats):
         inputs = draw(i + 1)
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         out = jax.block_until_ready(compiled(*inputs))
         times.append(time.perf_counter() - start)
+        cpu_times.append(time.process_time() - cpu_start)
     metrics = {k: jnp.mean(v).item() for k, v in out[2].items() if k != "model/q"}
     steps = cfg.epochs * cfg.batch_size // cfg.minibatch_size
     median = statistics.median(times)
@@ -93,9 +118,13 @@ def _bench(cfg: dynamics.DynamicsConfig, args: argparse.Namespace) -> dict:
         "run_min_s": min(times),
         "run_max_s": max(times),
         "run_times_s": times,
+        # CPU time of this process: less inflated than wall time by other processes' load
+        "run_cpu_median_s": statistics.median(cpu_times),
         "steps_per_phase": steps,
         "median_ms_per_step": 1e3 * median / steps,
         "last_metrics": metrics,
+        "line_search": cfg.line_search,
+        "fisher_every": cfg.fisher_every,
     }
 
 
@@ -111,13 +140,14 @@ def main() -> None:
     load_start = os.getloadavg()
     results = {}
     for name in args.optimizers:
-        cfg = dataclasses.replace(base, optimizer=name)
+        cfg = _variant(base, name)
         results[name] = _bench(cfg, args)
         r = results[name]
         print(
             f"{name:>12}: compile {r['compile_s']:.2f} s (+ trace {r['trace_lower_s']:.2f} s), "
             f"run median {1e3 * r['run_median_s']:.1f} ms "
-            f"({r['median_ms_per_step']:.3f} ms/step, min {1e3 * r['run_min_s']:.1f} ms)"
+            f"({r['median_ms_per_step']:.3f} ms/step, min {1e3 * r['run_min_s']:.1f} ms, "
+            f"cpu median {1e3 * r['run_cpu_median_s']:.1f} ms)"
         )
     report = {
         "benchmark": "dynamics.update (one model phase)",

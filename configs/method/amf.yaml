@@ -28,6 +28,9 @@ model:                       # eq. 10 and App. D
                              # l-1 models (the authors' code) | step: EM at every step (old)
   init: orthogonal           # orthogonal (hidden sqrt 2, output out_init_scale) | glorot (old)
   out_init_scale: 0.01       # output layer scale: every model starts near N(0, I)
+  line_search: auto          # trust-region backtracking: auto (sequential on CPU, else
+                             # parallel) | parallel (all candidates at once) | sequential
+  fisher_every: 1            # Fisher-vector products on every n-th sample (authors' TRPO: 5)
 # Fields the other methods read (they all start from this file; amf ignores them).
 meta_lr: null                # meta-parameter Adam lr; null -> env.alpha_lr (App. D's delta_alpha)
 ext_coef: 1.0                # r_total = ext_coef * r_ext + env.beta * r_int (module: 0 / 0.01)
