@@ -13,18 +13,19 @@ stack, innermost first:
 4. ``AutoResetWrapper``: records the true next observation, then swaps in a cached fresh
    reset state on done steps.
 
-Info keys, all present from ``reset`` on with fixed shapes and dtypes (float32 for rewards
-and flags, int32 for counts), so a ``lax.scan`` rollout has a fixed carry:
+Info keys, all present from ``reset`` on with fixed shapes and dtypes, so a ``lax.scan``
+rollout has a fixed carry. ``f`` is JAX's default float (float32; float64 under
+``jax_enable_x64``), ``i32`` int32:
 
-- ``"truncation"`` [] f32: 1 on the step where the time limit ended the episode and the
+- ``"truncation"`` [] f: 1 on the step where the time limit ended the episode and the
   env did not terminate on its own, else 0. ``state.done`` is 1 on every last step.
-- ``"episode/return"`` [] f32, ``"episode/length"`` [] i32: undelayed return and length of
+- ``"episode/return"`` [] f, ``"episode/length"`` [] i32: undelayed return and length of
   the episode up to and including this step; on a done step the finished episode's totals,
   the next step starts again from 0.
-- ``"delay/reward"`` [] f32: the undelayed extrinsic reward r_t of this step.
-- ``"delay/acc"`` [] f32, ``"delay/count"`` [] i32: accumulator and steps since the last
+- ``"delay/reward"`` [] f: the undelayed extrinsic reward r_t of this step.
+- ``"delay/acc"`` [] f, ``"delay/count"`` [] i32: accumulator and steps since the last
   release, *after* this step (both 0 on a release step).
-- ``"terminal/obs"`` [O] f32: the true next observation s_{t+1} of this step, before any
+- ``"terminal/obs"`` [O] f: the true next observation s_{t+1} of this step, before any
   auto-reset. Equal to ``state.obs`` except on done steps, where ``state.obs`` is already
   the first observation of the next episode.
 - ``"reset/pipeline_state"``, ``"reset/obs"`` [P, O]: the pool of P fresh reset states,
@@ -93,7 +94,13 @@ _BRAX_NAMES = {
 ENV_NAMES = tuple(_BRAX_NAMES)
 RESET_POOL = 4  # fresh reset states per env and iteration
 
-_F32 = jnp.float32
+
+def _float():
+    """JAX's default float at trace time: float32, or float64 under `jax_enable_x64` (which a
+    notebook may turn on after importing this module)."""
+    return jax.dtypes.canonicalize_dtype(jnp.float64)
+
+
 _I32 = jnp.int32
 
 
@@ -113,14 +120,14 @@ class EpisodeWrapper(Wrapper):
         state = self.env.reset(rng)
         info = {
             **state.info,
-            "truncation": jnp.zeros((), _F32),
-            "episode/return": jnp.zeros((), _F32),
+            "truncation": jnp.zeros((), _float()),
+            "episode/return": jnp.zeros((), _float()),
             "episode/length": jnp.zeros((), _I32),
         }
-        metrics = {k: jnp.asarray(v, _F32) for k, v in state.metrics.items()}
+        metrics = {k: jnp.asarray(v, _float()) for k, v in state.metrics.items()}
         return state.replace(
-            reward=jnp.asarray(state.reward, _F32),
-            done=jnp.zeros((), _F32),
+            reward=jnp.asarray(state.reward, _float()),
+            done=jnp.zeros((), _float()),
             metrics=metrics,
             info=info,
         )
@@ -132,10 +139,10 @@ class EpisodeWrapper(Wrapper):
         # Envs without a termination rule (brax's halfcheetah) return the incoming `done`
         # unchanged: after a time limit every later step would be done. They see done = 0.
         nstate = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
-        reward = jnp.asarray(nstate.reward, _F32)
-        terminated = jnp.asarray(nstate.done, _F32)
+        reward = jnp.asarray(nstate.reward, _float())
+        terminated = jnp.asarray(nstate.done, _float())
         length = length_tm1 + 1
-        out_of_time = (length >= self.episode_length).astype(_F32)
+        out_of_time = (length >= self.episode_length).astype(_float())
         info = {
             **nstate.info,
             "truncation": out_of_time * (1.0 - terminated),
@@ -143,8 +150,8 @@ class EpisodeWrapper(Wrapper):
             "episode/length": length,
         }
         done = jnp.maximum(terminated, out_of_time)
-        # Some brax metrics are Python floats (weakly typed); a fixed carry needs strong f32.
-        metrics = {k: jnp.asarray(v, _F32) for k, v in nstate.metrics.items()}
+        # Some brax metrics are Python floats (weakly typed); a fixed carry needs strong floats.
+        metrics = {k: jnp.asarray(v, _float()) for k, v in nstate.metrics.items()}
         return nstate.replace(reward=reward, done=done, metrics=metrics, info=info)
 
 
@@ -165,11 +172,11 @@ class DelayedRewardWrapper(Wrapper):
         state = self.env.reset(rng)
         info = {
             **state.info,
-            "delay/reward": jnp.zeros((), _F32),
-            "delay/acc": jnp.zeros((), _F32),
+            "delay/reward": jnp.zeros((), _float()),
+            "delay/acc": jnp.zeros((), _float()),
             "delay/count": jnp.zeros((), _I32),
         }
-        return state.replace(reward=jnp.zeros((), _F32), info=info)
+        return state.replace(reward=jnp.zeros((), _float()), info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
         nstate = self.env.step(state, action)

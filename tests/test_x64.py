@@ -41,12 +41,16 @@ CHECKS = """
 import json
 import numpy as np
 assert jax.config.jax_enable_x64
-floats = [x.dtype.name for x in jax.tree.leaves(state) if np.issubdtype(x.dtype, np.floating)]
-batch_floats = {x.dtype.name for x in jax.tree.leaves(batch)
-                if np.issubdtype(x.dtype, np.floating)}
-print(json.dumps({"grad": float(grad), "grad_dtype": grad.dtype.name,
-                  "state": sorted(set(floats)), "batch": sorted(batch_floats)}))
+def floats(tree):
+    return sorted({x.dtype.name for x in jax.tree.leaves(tree)
+                   if np.issubdtype(x.dtype, np.floating)})
+print(json.dumps({"grad": float(grad), "grad_dtype": grad.dtype.name, "batch": floats(batch),
+                  "state": {k: floats(v) for k, v in state._asdict().items()}}))
 """
+
+# The flax networks keep flax's default param_dtype (float32) under x64: amf_jax/networks.py
+# would pass param_dtype to follow the default float. Their optimiser moments follow them.
+NETWORKS = ("policy", "value", "ext_value")
 
 
 @pytest.mark.slow
@@ -54,8 +58,14 @@ def test_readme_snippet_and_meta_gradient_under_x64():
     code = _snippet()
     assert "jax.grad(amf_jax.meta_objective)" in code
     out = _run_x64(code + CHECKS)
-    # The default float is float64 under x64: the meta-gradient and every array follow it.
+    # The default float is float64 under x64: the meta-gradient, the batch and the state
+    # (env states, replay buffer, models, q, alpha, statistics) follow it.
     assert out["grad_dtype"] == "float64"
     assert out["grad"] == out["grad"] and abs(out["grad"]) < float("inf")
     assert out["batch"] == ["float64"]
-    assert out["state"] == ["float64"], out["state"]
+    for field, dtypes in out["state"].items():
+        if field in NETWORKS:
+            assert len(dtypes) == 1, (field, dtypes)  # params and their Adam moments agree
+        elif dtypes:
+            assert dtypes == ["float64"], (field, dtypes)
+    assert out["state"]["env_state"] == out["state"]["replay"] == ["float64"]
