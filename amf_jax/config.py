@@ -71,7 +71,7 @@ class MethodConfig:
     meta_inner: str = "adam"
     meta_eps: float = 1e-5  # Adam's epsilon for alpha (LIRPG's meta-optimiser)
     meta_clip: float = 0.5  # global-norm clip of the alpha gradient (LIRPG); 0 = none
-    meta_normalizer: str = "differentiate"  # eq. 16's denominator inside J: differentiate | hold
+    meta_normalizer: str = "hold"  # eq. 16's denominator inside J: hold | differentiate
     model_target: str = "next"
     model: dynamics.DynamicsConfig = dataclasses.field(default_factory=dynamics.DynamicsConfig)
     # Baselines (amf_jax/intrinsic/, configs/method/*.yaml say which method reads what).

@@ -78,7 +78,7 @@ class MetaSpec:
     ent_coef: float = 0.0
     inner: str = "adam"
     inner_lr: float = 3e-4
-    normalizer: str = "differentiate"
+    normalizer: str = "differentiate"  # the trainer passes method.meta_normalizer (default hold)
 
 
 NORMALIZERS = ("differentiate", "hold")

@@ -29,6 +29,7 @@ group are compared at the env steps all of them reached.
 import argparse
 import json
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -183,16 +184,17 @@ def _band_plot(plt, groups: list[dict], key: str, ylabel: str, path: Path) -> Pa
     for ax, (env, gs) in zip(axes, envs.items(), strict=True):
         for g in gs:
             x, mean, std, n = curve(g, key)
-            (line,) = ax.plot(x, mean, lw=1.6, label=f"{g['label']} [{n} seed{'s' * (n > 1)}]")
+            label = textwrap.fill(f"{g['label']} [{n} seed{'s' * (n > 1)}]", 64)
+            (line,) = ax.plot(x, mean, lw=1.6, label=label)
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
         ax.set_title(env)
         ax.set_xlabel("env steps")
         ax.set_ylabel(ylabel)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+        # Below the axes: labels that name several differing keys would cover the curves.
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.18))
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -229,7 +231,8 @@ def _grid_plot(plt, groups: list[dict], panels, path: Path, per_seed: bool) -> P
         len(groups), len(panels), figsize=(4.2 * len(panels), 2.9 * len(groups)), squeeze=False
     )
     for row, g in zip(axes, groups, strict=True):
-        env = g["config"].get("env.name", "?")
+        # The run folders name a row better than a label of every differing key.
+        name = ", ".join(sorted({Path(run).name for run, _ in g["seeds"]}))
         for ax, (key, title) in zip(row, panels, strict=True):
             if per_seed:
                 x, y = seed_series(g, key)
@@ -241,7 +244,7 @@ def _grid_plot(plt, groups: list[dict], panels, path: Path, per_seed: bool) -> P
                     (line,) = ax.plot(x, mean, lw=1.4, label=f"j = {j + 1}")
                     ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
                 ax.legend(fontsize=7)
-            ax.set_title(f"{env}, {g['label']}: {title}", fontsize=8)
+            ax.set_title(f"{name}: {title}", fontsize=8)
             ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
             ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -76,11 +76,17 @@ FIRST_VERSION = (
     "method.model.init=glorot",
     "method.meta_eps=1e-8",
     "method.meta_clip=0",
+    "method.meta_normalizer=differentiate",
 )
 for _env in ("hopper", "walker2d"):
     EXPERIMENTS.update(
         {
-            f"{_env}_amf_faithful": (*PAPER, f"env={_env}", "method=amf"),
+            f"{_env}_amf_faithful": (
+                *PAPER,
+                f"env={_env}",
+                "method=amf",
+                "method.meta_normalizer=differentiate",
+            ),
             f"{_env}_amf_faithful_hold": (
                 *PAPER,
                 f"env={_env}",

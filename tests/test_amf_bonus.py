@@ -119,4 +119,5 @@ def test_first_version_keys_restore_the_old_model_phase():
     default = train_mod.load_config([])
     assert (default.method.model.schedule, default.method.model.init) == ("phase", "orthogonal")
     assert (default.method.meta_eps, default.method.meta_clip) == (1e-5, 0.5)
+    assert default.method.meta_normalizer == "hold"
     assert default.method.model.out_init_scale == 0.01

@@ -8,7 +8,8 @@ alpha_init: 0.0
 meta_inner: adam             # inner step of the meta-objective: adam (LIRPG) | sgd
 meta_eps: 1.0e-5             # alpha's Adam epsilon (LIRPG's meta-optimiser; optax's default 1e-8)
 meta_clip: 0.5               # global-norm clip of alpha's gradient (LIRPG); 0 = none
-meta_normalizer: differentiate  # eq. 16's denominator inside J: differentiate | hold (stop-gradient)
+meta_normalizer: hold        # eq. 16's denominator inside J: hold (stop-gradient; chosen on the
+                             # issue 18 runs, REPORT section 5) | differentiate (first version)
 model_target: next           # model target: next (normalised s') | delta (normalised s' - s)
 model:                       # eq. 10 and App. D
   hidden: [64, 64]
