@@ -84,10 +84,16 @@ def group_runs(run_dirs) -> list[dict]:
         for seed, rows in seeds.items():
             group["seeds"][(str(run_dir), seed)] = rows
     out = list(groups.values())
-    for g in out:  # the keys that tell apart the groups of one method (a ppo run's unused
+    for g in out:  # the keys that tell apart the groups of one method and env (a ppo run's unused
         # method.fusion, or a baseline's own beta, would only clutter the legend)
         method = g["config"].get("method.name", "?")
-        peers = [h for h in out if h["config"].get("method.name", "?") == method]
+        env = g["config"].get("env.name", "?")  # panels are per env: so are the peers
+        peers = [
+            h
+            for h in out
+            if (h["config"].get("method.name", "?"), h["config"].get("env.name", "?"))
+            == (method, env)
+        ]
         keys = sorted({k for h in peers for k in h["config"] if k not in IGNORED})
         varying = [
             k

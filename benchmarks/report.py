@@ -84,6 +84,29 @@ SECTIONS = {
 }
 
 
+# The README's one figure: Fig. 2-style, one platform (the H100 runs of section 5).
+SUMMARY = [
+    f"{env}_{name}"
+    for env in ("hopper", "walker2d")
+    for name in ("amf_faithful_hold", "amf_faithful", "surprise_faithful", "ppo_gpu")
+]
+
+
+def summary_figure(runs: Path, path: Path) -> Path | None:
+    """The learning curves of the SUMMARY runs present, one panel per env, as `path`."""
+    import shutil
+    import tempfile
+
+    present = [runs / n for n in SUMMARY if (runs / n / "metrics.jsonl").exists()]
+    if not present:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        drawn = {p.name: p for p in plot_lib.plot(present, tmp)}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(drawn["learning_curves.png"], path)
+    return path
+
+
 BETA_ENVS = ("hopper", "walker2d")
 SELECTION_PROTOCOL = (
     "Selection protocol: each β of the grid ({grid}) ran on seeds 100–104 as one sweep per "
@@ -306,6 +329,9 @@ def main(argv=None) -> int:
         text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
     text = _sweep_sections(text, runs)
     report.write_text(text)
+    summary = summary_figure(runs, results / "report" / "summary.png")
+    if summary:
+        print(summary.relative_to(results))
     return 0
 
 
