@@ -130,8 +130,9 @@ def test_sweep_writes_a_run_dir_per_variant_and_sweep_json(swept):
         assert cfg["ppo"]["policy_lr"] == float(lr) and cfg["run_dir"] == str(swept / str(i))
         assert cfg["num_seeds"] == 2
         rows = _rows(swept / str(i))
+        # Per chunk seed by seed, as a num_seeds run writes them.
         assert [(r["iteration"], r["seed"]) for r in rows] == [
-            (it, s) for it in range(3, 7) for s in (0, 1)
+            (it, s) for chunk in ((3, 4), (5, 6)) for s in (0, 1) for it in chunk
         ]
         assert rows[-1]["env_steps"] == 512
         assert (swept / str(i) / "tb" / "seed_1").is_dir()
