@@ -231,8 +231,28 @@ def _behaviour_cells(rows_by_seed: dict) -> list[str]:
 
 
 def _wall(run_dir: Path) -> dict:
+    """wall.json; without one (a command cut at its time limit), the devices of run_info.json."""
     path = run_dir / "wall.json"
-    return json.loads(path.read_text()) if path.exists() else {}
+    if path.exists():
+        return json.loads(path.read_text())
+    info = run_dir / "run_info.json"
+    if info.exists():
+        starts = json.loads(info.read_text()).get("starts", [])
+        devices = {d for s in starts for d in s.get("devices", [])}
+        return {"device": "/".join(sorted(devices)) + " (no wall.json)"} if devices else {}
+    return {}
+
+
+def welch(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float, float]:
+    """mean(a) − mean(b), its 95 % confidence interval (Welch–Satterthwaite) and Welch's
+    two-sided p-value. NaNs are left out. -> (difference, low, high, p)."""
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    diff = a.mean() - b.mean()
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    half = stats.t.ppf(0.975, df) * np.sqrt(va + vb)
+    p = stats.ttest_ind(a, b, equal_var=False).pvalue
+    return float(diff), float(diff - half), float(diff + half), float(p)
 
 
 def _mean_std(x: np.ndarray, fmt: str = ".0f") -> str:
@@ -304,6 +324,126 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
     return "\n".join(lines)
 
 
+# The paper's claims and the runs that test them: (claim, [(platform, AMF run, others)]) for
+# comparisons, or (claim, None, verdict, why) for what a comparison cannot decide.
+_HOP = ("ppo", "surprise", "curiosity", "hashing", "disagreement")
+_CPU = "cpu (AMF: the first version's defaults)"
+_GPU = "H100 (AMF: the faithful defaults)"
+CLAIMS = [
+    (
+        'Fig. 2, Hopper: AMF top-level, "the gain is significant"',
+        [
+            (_CPU, "hopper_amf_cpu", [f"hopper_{m}" for m in _HOP]),
+            (_GPU, "hopper_amf_faithful_hold", ["hopper_surprise_faithful", "hopper_ppo_gpu"]),
+        ],
+    ),
+    (
+        'Fig. 2, Walker2d: AMF top-level, "the gain is significant"',
+        [
+            (_CPU, "walker2d_amf", [f"walker2d_{m}" for m in _HOP]),
+            (
+                _GPU,
+                "walker2d_amf_faithful_hold",
+                ["walker2d_surprise_faithful", "walker2d_ppo_gpu"],
+            ),
+        ],
+    ),
+    (
+        "Fig. 3b, Walker2d: learned α beats the static fusions (min, mean, max)",
+        [(_CPU, "walker2d_amf", [f"walker2d_amf_{f}" for f in ("min", "mean", "max")])],
+    ),
+    (
+        "Fig. 3c, Walker2d: K = 2 beats K = 1 (surprise) and K = 0 (PPO)",
+        [(_CPU, "walker2d_amf", ["walker2d_surprise", "walker2d_ppo"])],
+    ),
+    (
+        "Fig. 3c, Walker2d: K = 3 does not improve on K = 2",
+        [(_CPU, "walker2d_amf", ["walker2d_amf_k3"], "not_worse")],
+    ),
+    (
+        "Fig. 3a, HalfCheetah: α rises to ≈ 5, holds to 0.4M steps, then falls monotonically "
+        "to large negative values",
+        None,
+        "not supported",
+        "`halfcheetah_amf` (cpu, 1M): the mean α over ten seeds peaks at ≈ 1.5, dips to −1.4 at "
+        "328k, ends at 0.8 ± 4.2; the seeds go different ways (section 3)",
+    ),
+    (
+        "Fig. 2, Ant, HalfCheetah, Humanoid, InvertedPendulum",
+        None,
+        "not run",
+        "no runs yet (issue 22's list); the GPU time went to Hopper and Walker2d",
+    ),
+    (
+        "§4.1: AMF's variance is much smaller than the intrinsic reward module's",
+        None,
+        "not run",
+        "`method=module` has not been run on any environment",
+    ),
+    (
+        "Fig. 3d, HalfCheetah: return vs K",
+        None,
+        "not run",
+        "only K = 2 was run on HalfCheetah",
+    ),
+    (
+        "Fig. 2, Hopper and Walker2d at 3M steps (the paper's budget)",
+        None,
+        "not run",
+        "every run here stops at 1M steps or earlier",
+    ),
+]
+
+
+def _verdict(wins: int, total: int) -> str:
+    return "supported" if wins == total else "partly" if wins else "not supported"
+
+
+def _devices(runs: Path, names: list[str]) -> set[str]:
+    return {str(_wall(runs / n).get("device", "?")).split(" (")[0] for n in names}
+
+
+def claims_table(runs: Path) -> str:
+    """One row per claim and platform: AMF's return and, against each other run, the
+    difference of the means with its 95 % CI and Welch's p, all at the env steps every run of
+    the row reached; the verdict: supported (AMF better than every other run at p < 0.05),
+    partly (than some), not supported (than none), not run (runs missing), mixed platforms
+    (the runs' devices differ: no verdict). A row marked "not_worse" claims no difference:
+    supported where the other run is not better at p < 0.05."""
+    header = ["claim", "platform", "at env steps", "AMF", "AMF − other (95 % CI), p", "verdict"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for claim, rows, *static in CLAIMS:
+        if rows is None:
+            lines.append(f"| {claim} | | | | {static[1]} | **{static[0]}** |")
+            continue
+        for platform, amf, others, *kind in rows:
+            names = [amf, *others]
+            if not all((runs / n / "metrics.jsonl").exists() for n in names):
+                lines.append(f"| {claim} | {platform} | | | runs missing | **not run** |")
+                continue
+            if len(_devices(runs, names)) > 1:
+                lines.append(f"| {claim} | {platform} | | | | **mixed platforms** |")
+                continue
+            loaded = {n: plot_lib.load_run(runs / n)[1] for n in names}
+            common = min(reached(r) for r in loaded.values())
+            ref = returns_at(loaded[amf], common)
+            cells, wins = [], 0
+            for n in others:
+                diff, low, high, p = welch(ref, returns_at(loaded[n], common))
+                significant = p < 0.05
+                if kind == ["not_worse"]:
+                    wins += not (diff < 0 and significant)
+                else:
+                    wins += diff > 0 and significant
+                cells.append(f"`{n}` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}")
+            lines.append(
+                f"| {claim} | {platform} | {common:,} | `{amf}` {_mean_std(ref)} | "
+                + "<br>".join(cells)
+                + f" | **{_verdict(wins, len(others))}** |"
+            )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--results", default=str(RESULTS))
@@ -328,6 +468,12 @@ def main(argv=None) -> int:
             continue
         text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
     text = _sweep_sections(text, runs)
+    pattern = re.compile(r"(<!-- table:claims -->\n).*?(<!-- /table -->)", flags=re.DOTALL)
+    if pattern.search(text):
+        table = claims_table(runs)
+        text = pattern.sub(lambda m: m.group(1) + table + "\n" + m.group(2), text)
+    else:
+        print("report: REPORT.md has no marker for claims", file=sys.stderr)
     report.write_text(text)
     summary = summary_figure(runs, results / "report" / "summary.png")
     if summary:

@@ -280,3 +280,54 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
     header, _, row = report.section_table(["h_old"], None, tmp_path / "runs").splitlines()
     old = dict(zip(header.strip("| ").split(" | "), row.strip("|").split("|"), strict=True))
     assert old["forward velocity"].strip() == "" and old["min q"].strip() == ""
+
+
+def test_welch_difference_ci_and_p_match_scipy():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(10.0, 2.0, 10), rng.normal(7.0, 5.0, 8)
+    diff, low, high, p = report.welch(a, b)
+    ref = stats.ttest_ind(a, b, equal_var=False)
+    ci = ref.confidence_interval(0.95)
+    np.testing.assert_allclose(
+        [diff, low, high, p], [a.mean() - b.mean(), ci.low, ci.high, ref.pvalue]
+    )
+    with_nan = report.welch(np.append(a, np.nan), b)  # a seed without a return is left out
+    np.testing.assert_allclose(with_nan, (diff, low, high, p))
+
+
+def test_claims_table_verdicts(tmp_path, monkeypatch):
+    runs = tmp_path / "runs"
+    _run(runs / "amf", "amf", [50.0, 52.0, 51.0, 49.0], 3000)
+    _run(runs / "low", "ppo", [10.0, 12.0, 11.0, 9.0], 3000)
+    _run(runs / "same", "ppo", [49.0, 53.0, 50.0, 51.0], 3000)
+    _run(runs / "high", "ppo", [90.0, 91.0, 92.0, 93.0], 3000)
+    for name in ("amf", "low", "same", "high"):
+        (runs / name / "wall.json").write_text(json.dumps({"device": "cpu"}))
+    _run(runs / "gpu", "ppo", [1.0, 2.0], 3000)
+    (runs / "gpu" / "wall.json").write_text(json.dumps({"device": "H100"}))
+    claims = [
+        ("beats low", [("cpu", "amf", ["low"])]),
+        ("beats low and same", [("cpu", "amf", ["low", "same"])]),
+        ("beats same and high", [("cpu", "amf", ["same", "high"])]),
+        ("no worse than same", [("cpu", "amf", ["same"], "not_worse")]),
+        ("no worse than high", [("cpu", "amf", ["high"], "not_worse")]),
+        ("mixed", [("cpu", "amf", ["gpu"])]),
+        ("missing", [("cpu", "amf", ["nowhere"])]),
+        ("qualitative", None, "not run", "why not"),
+    ]
+    monkeypatch.setattr(report, "CLAIMS", claims)
+    rows = report.claims_table(runs).splitlines()[2:]
+    verdicts = [r.rsplit("**", 2)[1] for r in rows]
+    assert verdicts == [
+        "supported",
+        "partly",
+        "not supported",
+        "supported",
+        "not supported",
+        "mixed platforms",
+        "not run",
+        "not run",
+    ]
+    diff, low, high, p = report.welch(np.array([50.0, 52, 51, 49]), np.array([10.0, 12, 11, 9]))
+    assert f"`low` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}" in rows[0]
+    assert "why not" in rows[-1]
