@@ -98,6 +98,26 @@ for _env in ("hopper", "walker2d"):
             f"{_env}_ppo_gpu": (*PAPER, f"env={_env}", "method=ppo"),
         }
     )
+# Issue 22, the paper's protocol with the faithful defaults: Hopper and Walker2d at their 3M
+# budget (schedules over 3M), and Ant at 1M with all eight Fig. 2 methods (the module's YAML
+# picks "Module 0.01" for Ant).
+FIG2_METHODS = (
+    "amf",
+    "surprise",
+    "curiosity",
+    "hashing",
+    "infogain",
+    "module",
+    "disagreement",
+    "ppo",
+)
+# 1464 iterations of 2048 steps (3M to 0.06 %): with the warm-up, 188 chunks of 8.
+PROTOCOL = _merge(PAPER, ("total_steps=2998272",))
+for _env in ("hopper", "walker2d"):
+    EXPERIMENTS.update(
+        {f"{_env}_{m}_3m": (*PROTOCOL, f"env={_env}", f"method={m}") for m in FIG2_METHODS}
+    )
+EXPERIMENTS.update({f"ant_{m}": (*PAPER, "env=ant", f"method={m}") for m in FIG2_METHODS})
 # `hopper_amf` itself, run on the other platform: CPU and GPU round floats differently, so the
 # seeds' trajectories part; how far apart do ten seeds land?
 EXPERIMENTS["hopper_amf_cpu"] = EXPERIMENTS["hopper_amf"]
