@@ -44,13 +44,16 @@ assert jax.config.jax_enable_x64
 def floats(tree):
     return sorted({x.dtype.name for x in jax.tree.leaves(tree)
                    if np.issubdtype(x.dtype, np.floating)})
+f32 = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_flatten_with_path(state)[0]
+       if x.dtype == np.float32]
 print(json.dumps({"grad": float(grad), "grad_dtype": grad.dtype.name, "batch": floats(batch),
-                  "state": {k: floats(v) for k, v in state._asdict().items()}}))
+                  "state": {k: floats(v) for k, v in state._asdict().items()}, "f32": f32}))
 """
 
-# The flax networks keep flax's default param_dtype (float32) under x64: amf_jax/networks.py
-# would pass param_dtype to follow the default float. Their optimiser moments follow them.
-NETWORKS = ("policy", "value", "ext_value")
+# The flax networks' Dense layers keep flax's default param_dtype (float32) under x64, and
+# their Adam moments follow them; amf_jax/networks.py would pass `param_dtype` to follow the
+# default float. Everything else follows it already.
+NETWORKS = (".policy.", ".value.", ".ext_value.")
 
 
 @pytest.mark.slow
@@ -63,9 +66,8 @@ def test_readme_snippet_and_meta_gradient_under_x64():
     assert out["grad_dtype"] == "float64"
     assert out["grad"] == out["grad"] and abs(out["grad"]) < float("inf")
     assert out["batch"] == ["float64"]
-    for field, dtypes in out["state"].items():
-        if field in NETWORKS:
-            assert len(dtypes) == 1, (field, dtypes)  # params and their Adam moments agree
-        elif dtypes:
-            assert dtypes == ["float64"], (field, dtypes)
-    assert out["state"]["env_state"] == out["state"]["replay"] == ["float64"]
+    for path in out["f32"]:  # the networks' Dense parameters and their optimiser states only
+        assert path.startswith(NETWORKS), path
+        assert "opt_state" in path or "['Dense_" in path, path
+    for field in ("env_state", "replay", "intrinsic", "obs_stats", "episodes"):
+        assert out["state"][field] == ["float64"], (field, out["state"][field])
