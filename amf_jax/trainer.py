@@ -46,7 +46,7 @@ class EpisodeStats(NamedTuple):
 class TrainState(NamedTuple):
     policy: meta.PolicyState
     value: Learner
-    ext_value: Learner
+    ext_value: Learner  # V_ζ; trained only where the module learns α (else at its init)
     meta_opt_state: Any
     intrinsic: Any
     obs_stats: running_stats.RunningStats
@@ -386,7 +386,9 @@ def minibatch_step(
     spec: Spec, state: TrainState, idx: jax.Array, mb: meta.MetaBatch, targets: _Targets
 ) -> tuple[TrainState, dict]:
     """One minibatch idx [M]: the α step (if the module learns one), then one Adam step each
-    of the policy, the total-reward critic and the extrinsic critic V_ζ."""
+    of the policy, the total-reward critic and, if the module learns α, the extrinsic critic
+    V_ζ. Without a meta-step nothing reads V_ζ, so it is not trained (it stays at its init,
+    and there is no "ext/value_loss"): a third of the backward passes of `method=ppo`."""
     pcfg, value_apply = spec.cfg.ppo, spec.value_net.apply
     flat = lambda x: x.reshape((-1,) + x.shape[2:])[idx]  # noqa: E731
     metrics = {}
@@ -414,17 +416,20 @@ def minibatch_step(
         pcfg.value_coef,
     )
     value = _apply(spec.value_tx, state.value, g)
-    e_loss, g = jax.value_and_grad(ppo.value_loss)(
-        state.ext_value.params,
-        value_apply,
-        obs,
-        flat(targets.ext_value),
-        flat(targets.old_ext_value),
-        pcfg.clip,
-        pcfg.value_coef,
-    )
-    ext_value = _apply(spec.ext_value_tx, state.ext_value, g)
-    metrics = {**metrics, **pi_metrics, "ppo/value_loss": v_loss, "ext/value_loss": e_loss}
+    metrics = {**metrics, **pi_metrics, "ppo/value_loss": v_loss}
+    ext_value = state.ext_value
+    if spec.module.learns_meta:  # V_ζ feeds only the meta-objective's extrinsic advantage
+        e_loss, g = jax.value_and_grad(ppo.value_loss)(
+            ext_value.params,
+            value_apply,
+            obs,
+            flat(targets.ext_value),
+            flat(targets.old_ext_value),
+            pcfg.clip,
+            pcfg.value_coef,
+        )
+        ext_value = _apply(spec.ext_value_tx, ext_value, g)
+        metrics["ext/value_loss"] = e_loss
     return state._replace(policy=policy, value=value, ext_value=ext_value), metrics
 
 

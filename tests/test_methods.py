@@ -330,6 +330,13 @@ def test_one_iteration_of_each_method(method, shared_rollout):
         changed = jax.tree.map(lambda a, b: not np.array_equal(a, b), before.intrinsic,
                                modelled.intrinsic)  # fmt: skip
         assert any(jax.tree.leaves(changed)), method
+    # V_ζ feeds only the meta-objective: trained with a meta-step, untouched without (and then
+    # no "ext/value_loss").
+    ext_moved = jax.tree.leaves(
+        jax.tree.map(lambda a, b: not np.array_equal(a, b), before.ext_value, after.ext_value)
+    )
+    assert (all(ext_moved), any(ext_moved)) == (mod.learns_meta,) * 2, method
+    assert ("ext/value_loss" in metrics) == mod.learns_meta
 
 
 @pytest.mark.slow
