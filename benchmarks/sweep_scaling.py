@@ -26,6 +26,7 @@ the whole state, buffers included, is updated in place.
 import argparse
 import concurrent.futures
 import json
+import os
 import re
 import statistics
 import subprocess
@@ -197,6 +198,13 @@ def main(argv=None) -> int:
     parser.add_argument("--iters", type=int, default=3, help="training iterations per chunk")
     parser.add_argument("--repeats", type=int, default=3, help="timed chunks (median)")
     parser.add_argument("--no-phases", action="store_true", help="skip the phase split")
+    parser.add_argument(
+        "--xla-flags",
+        action="append",
+        default=None,
+        help="repeatable, `--xla-flags=FLAGS`: run each L once per given XLA_FLAGS value, in "
+        "the same command (default: once, the environment's)",
+    )
     parser.add_argument("--out", default="")
     parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # a child run
     args = parser.parse_args(argv)
@@ -205,13 +213,15 @@ def main(argv=None) -> int:
         print("RESULT " + json.dumps(record), flush=True)
         return 0
     results = []
-    for n in args.lanes:
+    settings = [None] if args.xla_flags is None else args.xla_flags
+    for n, flags in ((n, f) for n in args.lanes for f in settings):
+        env = dict(os.environ) if flags is None else {**os.environ, "XLA_FLAGS": flags}
         cmd = [sys.executable, __file__, "--one", "--lanes", str(n), "--seeds", str(args.seeds)]
         cmd += ["--preset", args.preset, "--iters", str(args.iters)]
         cmd += ["--repeats", str(args.repeats), "--override", *args.override]
         cmd += ["--no-phases"] if args.no_phases else []
         t = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
         if proc.returncode or not lines:
             print(proc.stderr[-3000:], file=sys.stderr)
@@ -219,10 +229,12 @@ def main(argv=None) -> int:
             continue
         record = json.loads(lines[-1][len("RESULT ") :])
         record["wall_s"] = time.perf_counter() - t
+        record["xla_flags"] = env.get("XLA_FLAGS", "")
         results.append(record)
         split = "  ".join(f"{k} {v * 1e3:.1f} ms" for k, v in record["phases_s"].items())
         print(
-            f"L={n:4d}  {record['iteration_s'] * 1e3:8.1f} ms/it  "
+            f"L={n:4d} XLA_FLAGS={record['xla_flags']!r}  "
+            f"{record['iteration_s'] * 1e3:8.1f} ms/it  "
             f"{record['env_steps_per_s_all_lanes']:9.0f} env steps/s  {split}  compile "
             f"{record['compile_s']:.0f} s  peak {record['peak_bytes_in_use']}  temp "
             f"{record['chunk_memory_analysis'].get('temp_size_in_bytes')}  replay "
@@ -231,9 +243,13 @@ def main(argv=None) -> int:
         )
     ok = [r for r in results if "iteration_s" in r]
     summary = {}
-    if len(ok) >= 2:
-        summary["time_ratio_largest_vs_smallest"] = ok[-1]["iteration_s"] / ok[0]["iteration_s"]
-        summary["lanes_ratio"] = ok[-1]["lanes"] / ok[0]["lanes"]
+    for flags in {r["xla_flags"] for r in ok}:
+        same = [r for r in ok if r["xla_flags"] == flags]
+        if len(same) >= 2:  # per XLA_FLAGS setting: largest L against the smallest
+            summary[flags or "default"] = {
+                "time_ratio_largest_vs_smallest": same[-1]["iteration_s"] / same[0]["iteration_s"],
+                "lanes_ratio": same[-1]["lanes"] / same[0]["lanes"],
+            }
     record = {
         "command": "python " + " ".join([sys.argv[0], *(argv or sys.argv[1:])]),
         "device": ok[0]["device"] if ok else None,
