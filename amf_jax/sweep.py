@@ -18,7 +18,10 @@ Not sweepable at all: `seed` (the seeds are the lanes of `num_seeds`) and the ho
 (config.HOST_KEYS: run_dir, resume, progress, ...). A bad sweep (an unknown key, a list for
 one of those, an empty list or an empty item in a list, a list whose values do not share one
 program, e.g. `method.meta_lr=null,0.01`) raises ConfigError naming the key, which the CLI
-prints as one line with exit code 2.
+prints as one line with exit code 2, before anything is written. (Issue 19's "a list for a key
+that cannot be swept inside one program combined with one that can" is read as that last case:
+its own example, `-m env=hopper,walker2d env.beta=0.02,0.002`, combines program and variant
+axes, so that combination runs.)
 
 Layout: `RUN_DIR/<i>/` for variant i (numbered over programs, then variants, as the grid
 reads): `config.yaml` (that variant's values, `run_dir: RUN_DIR/<i>`), `run_info.json`,

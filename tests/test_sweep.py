@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 import yaml
 
+from amf_jax import checkpoint, sweep
 from amf_jax import config as config_lib
-from amf_jax import sweep
 from amf_jax import train as train_lib
+from amf_jax import trainer as trainer_lib
 
 LRS = ("0.0003", "0.003")
 SWEEP = ["-m", f"ppo.policy_lr={','.join(LRS)}", "num_seeds=2", "method=ppo", "preset=smoke"]
@@ -137,6 +138,14 @@ def test_sweep_writes_a_run_dir_per_variant_and_sweep_json(swept):
         assert rows[-1]["env_steps"] == 512
         assert (swept / str(i) / "tb" / "seed_1").is_dir()
         assert sorted(int(p.name) for p in (swept / str(i) / "checkpoints").iterdir())[-1] == 6
+    # A variant's directory is a num_seeds=2 run's: its config and checkpoint are what
+    # `resume=RUN_DIR/1` composes and restores (the state of that variant alone, [S, ...]).
+    cfg = train_lib.load_config([f"resume={swept / '1'}"])
+    assert cfg.ppo.policy_lr == float(LRS[1]) and cfg.num_seeds == 2
+    trainer = trainer_lib.make_trainer(cfg)
+    like = jax.eval_shape(jax.vmap(trainer.init), jax.vmap(jax.random.PRNGKey)(np.arange(2)))
+    host, record = checkpoint.load(swept / "1", like)
+    assert record["iteration"] == 6 and host.iteration.tolist() == [6, 6]
     # The variants are different runs: the policy lr reached the program.
     kl = [np.array([r["ppo/approx_kl"] for r in _rows(swept / str(i))]) for i in (0, 1)]
     assert np.all(kl[1] > 3 * kl[0])
