@@ -139,7 +139,7 @@ class Off(Lines):
 class Bar(_Display):
     """A rich progress bar over training env steps (per seed), one line of at most 80 columns:
 
-    `train  ━━━━━━━━━━  412k/1.00M  2.9k/s  eta 0:03:12  R 1234.5  α 0.123`
+    `train  ━━━━━━━━━━  412k/1.00M  2.9k/s  eta 0:03:12  R 1234.5  α 0.000123`
 
     The first field says `compiling` (with the elapsed time, the bar pulsing) until `begin`,
     then `warm-up i/B`, then `train`.
@@ -176,7 +176,7 @@ class Bar(_Display):
         if row is not None:
             self._fields = {
                 "stats": f"R {fmt(row.get('episode_return'), '.1f')}  "
-                f"α {fmt(_scalar(row.get('amf/alpha')), '.3f')}"
+                f"α {fmt(_scalar(row.get('amf/alpha')), '.3g')}"
             }
         rate = self.rate()
         self._progress.update(

@@ -71,9 +71,11 @@ def test_bar_says_compiling_then_warm_up_then_the_real_rate_in_80_columns(clock)
         # ETA at the per-seed rate: (1,000,000 - 10,240) / 2,560 s.
         assert "eta 0:06:26" in line
         assert len(line) <= progress.WIDTH
+        bar.update(_row(12288, alpha=-0.000123), 46)  # a small α keeps its digits
+        assert "α -0.000123" in _line(bar) and len(_line(bar)) <= progress.WIDTH
         bar.update(_row(999_424, ret=None, alpha=[0.5, 1.5]), 529)
         line = _line(bar)
-        assert "999k/1.00M" in line and "R -  α 1.000" in line and len(line) <= progress.WIDTH
+        assert "999k/1.00M" in line and line.endswith("R -  α 1") and len(line) <= progress.WIDTH
     finally:
         bar.close()
 
