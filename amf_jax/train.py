@@ -535,7 +535,11 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
     )
     mngr = writer = board = None
     try:
-        show.note(f"compiling: {cfg.env.name} {cfg.method.name}, {total} iterations -> {run_dir}")
+        show.note(
+            f"compiling: {cfg.env.name} {cfg.method.name}, {total} iterations "
+            f"({cfg.warmup_batches} warm-up) of {cfg.batch_size} env steps x {cfg.num_seeds} "
+            f"seed(s), {chunk} per chunk -> {run_dir}"
+        )
         t0 = time.perf_counter()
         # Fresh or restored, the state enters the chunk program as host arrays put on the device
         # (no weak types), so both lower to the same program: one compile, one cache entry.
@@ -552,8 +556,7 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
         compiled = program.lower(state, np.int32(chunk)).compile()
         compile_s = time.perf_counter() - t0
         show.note(
-            f"compiled in {compile_s:.1f}s: {total} iterations ({cfg.warmup_batches} warm-up) "
-            f"of {cfg.batch_size} env steps x {cfg.num_seeds} seed(s), {chunk} per chunk"
+            f"compiled in {compile_s:.1f}s"
             + (f" (resumed at iteration {done})" if resume_step is not None else "")
         )
         show.begin()
