@@ -6,7 +6,10 @@
 All in one process and one run, so the ratios share the machine's load:
 (a) raw: the vmapped delayed MJX env with random actions, `--unroll` steps per call (the floor);
 (b) `method=ppo`, (c) `method=amf` with K = 2 and K = 3: one jitted chunk of `--iterations`
-    training iterations, after the warm-up;
+    training iterations, after the warm-up; (a)-(c) are compiled first, then timed call by
+    call, interleaved, `--repeats` times before Brax's run and `--repeats` times after it, and
+    their rate is over the median call of both rounds (each round's own is kept too), so a
+    change of load on a shared machine during Brax's run shows and is shared;
 (d) Brax's own PPO (`brax.training.agents.ppo.train`) at matched settings: the same MJX env and
     solver (without the delay wrapper, which Brax's training wrappers would double), num_envs,
     2048 env steps per iteration (batch_size=1 × num_minibatches=32 unrolls of 64... see
@@ -53,7 +56,8 @@ def _median_time(fn, *args, repeats):
     return out, statistics.median(times)
 
 
-def bench_raw(cfg, repeats):
+def bench_raw(cfg):
+    """Compile the raw rollout; -> (compile_s, steps per call, a function timing one call)."""
     env = trainer_lib.make_env(cfg.env)
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.num_envs)
     t0 = time.perf_counter()
@@ -63,11 +67,12 @@ def bench_raw(cfg, repeats):
     compiled = rollout.lower(state, key).compile()
     compile_s = time.perf_counter() - t0
     state, _ = jax.block_until_ready(compiled(state, key))
-    _, run_s = _median_time(compiled, state, key, repeats=repeats)
-    return {"compile_s": compile_s, "sps": cfg.batch_size / run_s}
+    return compile_s, cfg.batch_size, lambda: _median_time(compiled, state, key, repeats=1)[1]
 
 
-def bench_trainer(cfg, iterations, repeats):
+def bench_trainer(cfg, iterations):
+    """Compile a chunk of `iterations` training iterations past the warm-up; -> (compile_s,
+    steps per call, a function timing one call)."""
     trainer = trainer_lib.make_trainer(cfg)
     t0 = time.perf_counter()
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
@@ -80,8 +85,8 @@ def bench_trainer(cfg, iterations, repeats):
     compiled = jax.jit(chunk).lower(state).compile()
     compile_s = time.perf_counter() - t0
     state, _ = jax.block_until_ready(compiled(state))  # first call: buffers, autotuning
-    _, run_s = _median_time(lambda s: compiled(s)[1], state, repeats=repeats)
-    return {"compile_s": compile_s, "sps": iterations * cfg.batch_size / run_s}
+    timer = lambda: _median_time(lambda s: compiled(s)[1], state, repeats=1)[1]  # noqa: E731
+    return compile_s, iterations * cfg.batch_size, timer
 
 
 def _install_device_put_replicated():
@@ -195,27 +200,20 @@ def main():
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--device", default="cpu", choices=("cpu", "gpu"))
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed chunk")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip", nargs="*", default=[], help="skip: raw ppo amf2 amf3 brax")
     parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args()
     if jax.devices()[0].platform != args.device:
         raise SystemExit(f"--device {args.device} but JAX runs on {jax.devices()[0].platform}")
     base = train_mod.load_config([f"env={args.env}", f"preset={args.preset}"])
-    parts = {
-        "raw": lambda: bench_raw(base, args.repeats * 3),
-        "ppo": lambda: bench_trainer(
-            train_mod.load_config([f"env={args.env}", f"preset={args.preset}", "method=ppo"]),
-            args.iterations,
-            args.repeats,
-        ),
-        "brax": lambda: bench_brax(base, args.iterations),
-        "amf2": lambda: bench_trainer(base, args.iterations, args.repeats),
-        "amf3": lambda: bench_trainer(
-            dataclasses.replace(base, method=dataclasses.replace(base.method, num_models=3)),
-            args.iterations,
-            args.repeats,
-        ),
+    ppo_cfg = train_mod.load_config([f"env={args.env}", f"preset={args.preset}", "method=ppo"])
+    amf3_cfg = dataclasses.replace(base, method=dataclasses.replace(base.method, num_models=3))
+    ours = {
+        "raw": lambda: bench_raw(base),
+        "ppo": lambda: bench_trainer(ppo_cfg, args.iterations),
+        "amf2": lambda: bench_trainer(base, args.iterations),
+        "amf3": lambda: bench_trainer(amf3_cfg, args.iterations),
     }
     results = {}
     device = jax.devices()[0]
@@ -236,18 +234,46 @@ def main():
         "platform": device.platform,
         "versions": {"jax": jax.__version__, "python": platform.python_version()},
         "git_commit": _git_commit(),
+        "note": "sps of raw/ppo/amf2/amf3: env steps over the median time of one call, over "
+        "--repeats calls before Brax's run and --repeats after it, the parts interleaved call "
+        "by call (sps_before_brax, sps_after_brax: each round's own median), so the ratios "
+        "to Brax share the load of a shared machine",
     }
-    for part, fn in parts.items():
+
+    def save():  # rewritten after each part, so a run cut short keeps what it measured
+        path.write_text(json.dumps(dict(record, loadavg=os.getloadavg()), indent=2))
+
+    timers, times = {}, {}
+    for part, make in ours.items():
         if part in args.skip:
             continue
-        results[part] = fn()
-        print(
-            f"{part:6s} compile {results[part]['compile_s']:7.1f} s   "
-            f"{results[part]['sps']:10.0f} env steps/s",
-            flush=True,
-        )
-        # rewritten after each part, so a run cut short keeps what it measured
-        path.write_text(json.dumps(dict(record, loadavg=os.getloadavg()), indent=2))
+        compile_s, steps, timers[part] = make()
+        results[part] = {"compile_s": compile_s, "steps_per_call": steps}
+        times[part] = []
+        print(f"{part:6s} compile {compile_s:7.1f} s", flush=True)
+        save()
+
+    def timing_round(label):
+        for i in range(args.repeats):
+            for part in list(timers)[:: 1 if i % 2 == 0 else -1]:
+                times[part].append(timers[part]())
+        for part in timers:
+            r = results[part]
+            this_round = times[part][-args.repeats :]
+            r[f"sps_{label}"] = r["steps_per_call"] / statistics.median(this_round)
+            r["sps"] = r["steps_per_call"] / statistics.median(times[part])
+            print(f"{part:6s} {label}: {r[f'sps_{label}']:10.0f} env steps/s", flush=True)
+        save()
+
+    timing_round("before_brax")
+    if "brax" not in args.skip:
+        results["brax"] = bench_brax(base, args.iterations)
+        r = results["brax"]
+        print(f"brax   compile {r['compile_s']:7.1f} s   {r['sps']:10.0f} env steps/s", flush=True)
+        save()
+        timing_round("after_brax")
+    for part, r in results.items():
+        print(f"{part:6s} {r['sps']:10.0f} env steps/s (compile {r['compile_s']:.1f} s)")
     if "brax" in results:
         ref = results["brax"]["sps"]
         print(
