@@ -214,11 +214,6 @@ def seed_mean(rows: list[dict]) -> dict:
     return out
 
 
-def _chunk_length(total: int, requested: int) -> int:
-    """The largest divisor of `total` not above `requested` (amf_jax/sweep.py's chunks)."""
-    return max(d for d in range(1, min(requested, total) + 1) if total % d == 0)
-
-
 def chunk_size(done: int, total: int, warmup: int, log_every: int) -> int:
     """Iterations of the next chunk: `log_every`, but a chunk never crosses the end of the
     warm-up or of the run, so the training rows come at warmup + k * log_every and the last
