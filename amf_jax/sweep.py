@@ -709,3 +709,13 @@ def main(argv: list[str]) -> int:
     except config_lib.ConfigError as err:
         print(f"amf_jax.train: bad config: {err}", file=sys.stderr)
         return 2
+    except (checkpoint.CheckpointError, OSError) as err:
+        text = train_lib._os_error(err) if isinstance(err, OSError) else str(err)
+        print(f"amf_jax.train: {text}", file=sys.stderr)
+        return 2
+    except Exception as err:
+        if not train_lib._is_oom(err):
+            raise
+        first = str(err).strip().splitlines()[0][:160]
+        print(f"amf_jax.train: out of device memory ({first}); fewer lanes fit", file=sys.stderr)
+        return 2

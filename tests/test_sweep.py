@@ -251,3 +251,11 @@ def test_a_diverging_variant_stops_alone_and_the_sweep_exits_3(swept, tmp_path, 
     assert status[0] == "finished" and status[1].startswith("non-finite")
     assert _no_wall(_rows(run_dir / "0")) == _no_wall(_rows(swept / "0"))
     assert not (run_dir / "1" / "metrics.jsonl").read_text()  # nothing past the divergence
+
+
+def test_a_run_dir_that_is_a_file_is_one_line_and_exit_2(tmp_path, capsys):
+    path = tmp_path / "a_file"
+    path.write_text("not a folder")
+    rc = train_lib.main(["-m", "env.beta=0.1,0.2", "preset=smoke", f"run_dir={path}"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and err.startswith("amf_jax.train: cannot use")
