@@ -10,17 +10,23 @@ from 0.02 down) x --seeds seeds, built by amf_jax.sweep exactly as `python -m am
 env.beta=...` builds them. Each L runs in a fresh subprocess (so the peak device memory is its
 own). The CLI's chunk program (train.make_chunk_program over the lanes) and each phase alone
 (model phase, rollout, PPO + meta = trainer.phases, over the same lanes, the state donated as
-the chunk program donates it) are traced, then compiled on threads at once. The replay warm-up
-(`warmup_batches` = --iters here: the phases' cost does not depend on how full the buffer is)
-and one chunk of --iters training iterations run untimed; then --repeats chunks are timed, and
-each phase --repeats times (medians). --no-phases skips the split (three compiles fewer).
+the chunk program donates it) are traced, then compiled on threads at once (`compile_s`:
+tracing and compiling them; `trace_s`: building the lanes and running their init). The
+replay warm-up (`warmup_batches` = --iters here: the phases' cost does not depend on how full
+the buffer is) and one chunk of --iters training iterations run untimed; then --repeats chunks
+are timed, and each phase --repeats times (medians). --no-phases skips the split (three
+compiles fewer).
 
 Per L the JSON holds: seconds per iteration (median chunk / iters), env steps/s over all lanes,
 the phases' seconds, compile seconds, peak device memory (`memory_stats()["peak_bytes_in_use"]`
 where the backend has it; the CPU has not), and the compiled chunk's `memory_analysis()`:
 argument, output, alias (donated) and temp bytes against the replay buffers' bytes. A temp
 size below one lane's buffer means no buffer is copied per iteration; alias = argument means
-the whole state, buffers included, is updated in place.
+the whole state, buffers included, is updated in place; `chunk_replay_shaped_copies` counts
+the `copy` instructions of replay-buffer shape in the optimised program. On the CPU, XLA's
+default copy insertion copies the replay fields that the model phase reads (twice per
+iteration); `--xla-flags= --xla-flags=--xla_cpu_copy_insertion_use_region_analysis=true`
+compares with the flag that avoids it, in one command (on a GPU: the `xla_gpu_` flag).
 """
 
 import argparse
@@ -68,9 +74,9 @@ def _memory(compiled) -> dict:
 
 def _compile_all(lanes, state, iters: int, phases: bool) -> tuple[dict, float]:
     """The chunk program of the CLI (sweep.Lanes.program: train.make_chunk_program over the
-    lanes) and, with
-    `phases`, each phase alone, all with the state donated; traced one after another, then
-    compiled on threads at once (XLA compiles outside the GIL). -> ({name: compiled}, s)."""
+    lanes) and, with `phases`, each phase alone, all with the state donated; traced one after
+    another, then compiled on threads at once (XLA compiles outside the GIL).
+    -> ({name: compiled}, seconds of tracing and compiling them)."""
     import jax
     import numpy as np
 
@@ -95,10 +101,10 @@ def _replay_copies(compiled, replay) -> dict:
     """Copies of replay-buffer-shaped arrays in the optimised program: {shape: count}. Zero
     means the buffers are carried and written in place (scatter / dynamic-update-slice on the
     donated input), not copied per iteration."""
-    text = compiled.as_text()
-    out = {}
     import jax
 
+    text = compiled.as_text()
+    out = {}
     for leaf in jax.tree.leaves(replay):
         if leaf.ndim < 2:
             continue
