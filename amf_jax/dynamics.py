@@ -23,7 +23,7 @@ simultaneously (§3.4, "simultaneous update"); `cfg.schedule` says from which va
   under that step's models. q then collapsed to one-hot within the first phase on Hopper
   and HalfCheetah, and the losing model decayed to N(0, I).
 
-Decisions where the paper and DESIGN.md are silent:
+Decisions where the paper and docs/design.md are silent:
 
 * ``init="orthogonal"`` (default, the authors' code): hidden weights orthogonal with scale
   √2, the output layer orthogonal with scale ``out_init_scale`` = 0.01, so every model starts

@@ -1,4 +1,4 @@
-"""The α meta-objective (paper §3.3.1, eq. 6–8; DESIGN.md §1.5) and the α step built on it.
+"""The α meta-objective (paper §3.3.1, eq. 6–8; docs/design.md §1.5) and the α step built on it.
 
 θ̃(α) is one inner policy step on the PPO loss of the total reward r_ext + β·r_int(α); the
 meta-objective J(α) is the PPO clipped surrogate of the *extrinsic* advantage at θ̃(α). The

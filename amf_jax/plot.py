@@ -41,6 +41,7 @@ IGNORED = (
     "run_dir",
     "resume",
     "checkpoint_every",
+    "checkpoint_minutes",
     "keep_checkpoints",
     "progress",
     "log_every",

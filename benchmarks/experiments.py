@@ -41,7 +41,8 @@ def _merge(overrides, extra) -> list[str]:
 
 SEEDS = "num_seeds=10"
 # 488 iterations of 2048 steps (1M env steps to 0.06 %); with the 40 warm-up batches that is
-# 528 = 66 chunks of 8 (1,000,000 steps would make 529 iterations, a prime square: chunks of 1).
+# 528 = 66 chunks of 8 (kept so the committed runs stay comparable; the CLI now also chunks
+# budgets that log_every does not divide).
 PAPER = ("preset=paper", SEEDS, "total_steps=999424", "log_every=8", "checkpoint_every=1000")
 
 # name -> overrides. Budget: 1M env steps for every method (issue 6 allows 1M where 3M does not

@@ -1,4 +1,4 @@
-"""The baselines of DESIGN.md §2 as `method=` choices: each bonus against a hand computation on
+"""The baselines of docs/design.md §2 as `method=` choices: each bonus against a hand computation on
 tiny inputs (no physics), Table 1 as configured, and one jitted model + learning phase of every
 method on one shared real Hopper rollout (slow: one compile per method)."""
 

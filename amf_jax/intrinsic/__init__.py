@@ -1,4 +1,4 @@
-"""Intrinsic-reward methods behind one contract, registered by name (DESIGN.md §2–3).
+"""Intrinsic-reward methods behind one contract, registered by name (docs/design.md §2–3).
 
 Every method is a factory `make(cfg, obs_size, action_size) -> dict` of the fields below,
 which `make` turns into an :class:`IntrinsicModule`:

@@ -37,7 +37,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
 
     def init(key):
         models, opt_state = ens.init(key)
-        return MSEState(models, opt_state, jnp.asarray(cfg.method.alpha_init, jnp.float32))
+        return MSEState(models, opt_state, jnp.asarray(cfg.method.alpha_init, jnp.zeros(()).dtype))
 
     def update(state, replay_state, obs_stats, key):
         key_sample, key_fit = jax.random.split(key)

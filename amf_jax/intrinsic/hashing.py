@@ -100,6 +100,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         lead = traj.reward.shape
         s = running_stats.normalize(obs_stats, common.flatten(traj.raw_next_obs, lead))
         n = counts_with_batch(state, s)
-        return jax.lax.stop_gradient((1.0 / jnp.sqrt(n.astype(jnp.float32))).reshape((1,) + lead))
+        bonus = 1.0 / jnp.sqrt(n.astype(jnp.zeros(()).dtype))  # JAX's default float
+        return jax.lax.stop_gradient(bonus.reshape((1,) + lead))
 
     return common.bonus_method(init, update, reward_input)
