@@ -63,8 +63,10 @@ def kld_ensemble(cfg, obs_size: int, action_size: int, k: int) -> KLDEnsemble:
     target = cfg.method.model_target
 
     def init(key):
-        # q in JAX's default float, so the state keeps its dtypes under jax_enable_x64.
-        return dynamics.init(key, obs_size + action_size, obs_size, mcfg), jnp.full((k,), 1.0 / k)
+        # q strongly typed in JAX's default float (float64 under jax_enable_x64): a weak type
+        # would differ from the iteration's output and compile the iteration twice.
+        q = jnp.full((k,), 1.0 / k, dtype=jnp.zeros(()).dtype)
+        return dynamics.init(key, obs_size + action_size, obs_size, mcfg), q
 
     def update(state, replay_state, obs_stats, key):
         key_sample, key_fit = jax.random.split(key)
