@@ -93,14 +93,18 @@ def normalize_intrinsic(f: jax.Array, hold: bool = False) -> jax.Array:
     return f / (jax.lax.stop_gradient(denominator) if hold else denominator)
 
 
-def intrinsic_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
-    """Normalised (eq. 16, if spec.normalize) fused intrinsic reward r_int(α), [T, E]."""
-    f = spec.fuse(meta_params, batch.intrinsic_input)
+def normalized(f: jax.Array, spec: MetaSpec) -> jax.Array:
+    """The fused reward f [T, E] after eq. 16 as `spec` says (normalize, normalizer)."""
     if not spec.normalize:
         return f
     if spec.normalizer not in NORMALIZERS:
         raise ValueError(f"normalizer must be one of {NORMALIZERS}, got {spec.normalizer!r}")
     return normalize_intrinsic(f, hold=spec.normalizer == "hold")
+
+
+def intrinsic_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
+    """Normalised (eq. 16, if spec.normalize) fused intrinsic reward r_int(α), [T, E]."""
+    return normalized(spec.fuse(meta_params, batch.intrinsic_input), spec)
 
 
 def total_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:

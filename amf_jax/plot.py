@@ -35,18 +35,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-IGNORED = (
-    "seed",
-    "num_seeds",
-    "run_dir",
-    "resume",
-    "checkpoint_every",
-    "checkpoint_minutes",
-    "keep_checkpoints",
-    "progress",
-    "log_every",
-    "num_devices",
-)
+from amf_jax import config as config_lib
+
+# The host-loop keys (how a run is kept and shown) never tell experiments apart.
+IGNORED = ("seed", "num_seeds", *config_lib.HOST_KEYS, "log_every", "num_devices")
 FINAL_ROWS = 5
 
 

@@ -447,7 +447,7 @@ def learn_phase(
     mb, ve = make_batch(spec, state, traj)
     alpha0 = spec.module.meta_params(state.intrinsic)
     f = spec.meta.fuse(alpha0, mb.intrinsic_input)
-    r_int = meta.intrinsic_reward(alpha0, mb, spec.meta)
+    r_int = meta.normalized(f, spec.meta)
     adv = meta.total_advantage(alpha0, mb, spec.meta)
     targets = _Targets(adv, adv + mb.value, mb.ext_advantage + ve, ve)
     idx = ppo.minibatch_indices(key, spec.cfg.batch_size, pcfg.minibatch_size, pcfg.epochs)
