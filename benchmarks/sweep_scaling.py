@@ -195,6 +195,38 @@ def measure(lanes_n: int, seeds: int, preset: str, overrides: list[str], iters: 
     }
 
 
+def _write(results: list, args, argv) -> dict:
+    """The JSON record of the L measured so far (written after each L, so a command stopped
+    at its limit keeps what it measured). -> the summary."""
+    ok = [r for r in results if "iteration_s" in r]
+    summary = {}
+    for flags in {r["xla_flags"] for r in ok}:
+        same = [r for r in ok if r["xla_flags"] == flags]
+        if len(same) >= 2:  # per XLA_FLAGS setting: largest L against the smallest
+            summary[flags or "default"] = {
+                "time_ratio_largest_vs_smallest": same[-1]["iteration_s"] / same[0]["iteration_s"],
+                "lanes_ratio": same[-1]["lanes"] / same[0]["lanes"],
+            }
+    record = {
+        "command": "python " + " ".join([sys.argv[0], *(argv or sys.argv[1:])]),
+        "device": ok[0]["device"] if ok else None,
+        "platform": ok[0]["platform"] if ok else None,
+        "jax": ok[0]["jax"] if ok else None,
+        "env": "hopper",
+        "method": "amf",
+        "preset": args.preset,
+        "overrides": args.override,
+        "iters_per_chunk": args.iters,
+        "repeats": args.repeats,
+        "results": results,
+        "summary": summary,
+    }
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(record, indent=1) + "\n")
+    return summary
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lanes", type=int, nargs="+", default=[10, 40, 100])
@@ -247,32 +279,8 @@ def main(argv=None) -> int:
             f"{record['replay_bytes_all_lanes']}",
             flush=True,
         )
-    ok = [r for r in results if "iteration_s" in r]
-    summary = {}
-    for flags in {r["xla_flags"] for r in ok}:
-        same = [r for r in ok if r["xla_flags"] == flags]
-        if len(same) >= 2:  # per XLA_FLAGS setting: largest L against the smallest
-            summary[flags or "default"] = {
-                "time_ratio_largest_vs_smallest": same[-1]["iteration_s"] / same[0]["iteration_s"],
-                "lanes_ratio": same[-1]["lanes"] / same[0]["lanes"],
-            }
-    record = {
-        "command": "python " + " ".join([sys.argv[0], *(argv or sys.argv[1:])]),
-        "device": ok[0]["device"] if ok else None,
-        "platform": ok[0]["platform"] if ok else None,
-        "jax": ok[0]["jax"] if ok else None,
-        "env": "hopper",
-        "method": "amf",
-        "preset": args.preset,
-        "overrides": args.override,
-        "iters_per_chunk": args.iters,
-        "repeats": args.repeats,
-        "results": results,
-        "summary": summary,
-    }
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(record, indent=1) + "\n")
+        _write(results, args, argv)
+    summary = _write(results, args, argv)
     print(json.dumps(summary))
     return 0
 
