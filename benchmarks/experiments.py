@@ -146,11 +146,33 @@ SWEEPS: dict[str, tuple[str, ...]] = {
 # name -> (the β sweep it takes its β from, the experiment it reruns with that β on seeds 0-9)
 CHOSEN = {f"{name[5:]}_chosen_beta": (name, name[5:]) for name in SWEEPS}
 
+# Issue 22 point 5, β sensitivity at Table 1's β x {10, 1, 0.1} (0.2, 0.02, 0.002 for Hopper
+# and Walker2d, AMF and Surprise alike), as ONE program per method and env: the three β on
+# seeds 0-14 (45 lanes). The choice is made on seeds 10-14 only (`select_variant(...,
+# SENSITIVITY_SELECT)`) and seeds 0-9 of every β are reported, so no reported seed took part in
+# the choice, as with the grids above; selection and report ride in one compiled program
+# instead of two (on a GPU the lanes cost little beside the MJX step's latency).
+SENSITIVITY_BETAS = (0.2, 0.02, 0.002)
+SENSITIVITY_SELECT = tuple(range(10, 15))
+SENSITIVITY_REPORT = tuple(range(10))
+SENSITIVITY = {
+    f"sens_{env}_{method}": (
+        "-m",
+        *_merge(PAPER, ("seed=0", "num_seeds=15")),
+        f"env={env}",
+        f"method={method}",
+        "env.beta=" + ",".join(str(b) for b in SENSITIVITY_BETAS),
+    )
+    for env in ("hopper", "walker2d")
+    for method in ("amf", "surprise")
+}
+SWEEPS.update(SENSITIVITY)
 
-def select_variant(sweep_dir: Path) -> dict:
+
+def select_variant(sweep_dir: Path, seeds=None) -> dict:
     """The variant of a finished β sweep with the highest mean final return over its seeds
-    (ties: the first); its sweep.json record with `final_return` added. ValueError if a
-    variant is not finished."""
+    (only those in `seeds`, when given; ties: the first); its sweep.json record with
+    `final_return` added. ValueError if a variant is not finished."""
     record = json.loads((sweep_dir / "sweep.json").read_text())
     best = None
     for var in record["variants"]:
@@ -159,7 +181,7 @@ def select_variant(sweep_dir: Path) -> dict:
         last: dict[int, float] = {}
         for line in (sweep_dir / var["dir"] / "metrics.jsonl").read_text().splitlines():
             row = json.loads(line)
-            if row.get("episode_return") is not None:
+            if row.get("episode_return") is not None and (seeds is None or row["seed"] in seeds):
                 last[row["seed"]] = row["episode_return"]
         score = sum(last.values()) / len(last) if last else float("-inf")
         if best is None or score > best["final_return"]:
