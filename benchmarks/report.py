@@ -19,6 +19,12 @@ Text outside the markers is left alone.
 `runs/<sweep>/<i>/`), one row per variant (its β, seeds, final return mean ± σ), the selected
 variant in bold, headed by the selection protocol (`SELECTION_PROTOCOL`); the chosen β's runs
 on seeds 0-9 (`experiments.CHOSEN`) follow in a table of their own, as the other sections'.
+
+β sensitivity (issue 22 point 5): `<!-- table:sens_<env> -->` gets, for each sweep
+`sens_<env>_<method>` (`experiments.SENSITIVITY`: Table 1's β × {10, 1, 0.1} on seeds 0-14 in
+one program), one row per β: its score on the selection seeds 10-14, the chosen β in bold, and
+its final return and behaviour on the reported seeds 0-9 only; then Welch's test of AMF against
+Surprise on seeds 0-9, at Table 1's β and at each one's chosen β.
 """
 
 import argparse
@@ -108,6 +114,7 @@ def summary_figure(runs: Path, path: Path) -> Path | None:
 
 
 BETA_ENVS = ("hopper", "walker2d")
+TABLE1_BETA = 0.02  # configs/env/{hopper,walker2d}.yaml: Table 1, the middle SENSITIVITY_BETAS
 SELECTION_PROTOCOL = (
     "Selection protocol: each β of the grid ({grid}) ran on seeds 100–104 as one sweep per "
     "method (`python -m amf_jax.train -m env.beta=...`, every β a variant beside the seeds in "
@@ -151,6 +158,107 @@ def sweep_table(sweeps: list[str], runs: Path) -> str:
             lines.append("| " + " | ".join(cells) + " |")
     grid = ", ".join(f"{b:g}" for b in experiments.BETA_GRID)
     return SELECTION_PROTOCOL.format(grid=grid) + "\n\n" + "\n".join(lines)
+
+
+SENSITIVITY_PROTOCOL = (
+    "Selection protocol: three β, Table 1's β × {{10, 1, 0.1}} ({betas}), ran on seeds "
+    "{first}–{last} in one program per method (`python -m amf_jax.train -m env.beta=...`); the β "
+    "with the highest mean final return over seeds {select} is chosen (bold), and seeds {report} "
+    "of every β are reported, so no reported seed took part in the choice."
+)
+
+
+def _seed_range(seeds) -> str:
+    return f"{min(seeds)}–{max(seeds)}"
+
+
+def _of_seeds(rows_by_seed: dict, seeds) -> dict:
+    """The rows of the seeds in `seeds` only."""
+    return {s: rows for s, rows in rows_by_seed.items() if s in seeds}
+
+
+def sensitivity_table(env: str, runs: Path) -> str:
+    """β sensitivity (issue 22 point 5): one row per variant of each `sens_<env>_<method>`
+    sweep present under `runs`, scored on the selection seeds and reported on the others
+    (`experiments.SENSITIVITY_SELECT`, `SENSITIVITY_REPORT`), the chosen β in bold; then Welch
+    comparisons on the reported seeds, AMF − Surprise at Table 1's β and at each one's chosen
+    β. A sweep not finished has no chosen β."""
+    import experiments
+
+    select, report = experiments.SENSITIVITY_SELECT, experiments.SENSITIVITY_REPORT
+    header = [
+        "method",
+        "β",
+        f"selection score (seeds {_seed_range(select)})",
+        f"final return (seeds {_seed_range(report)})",
+        "env steps",
+        "forward velocity",
+        "time-limit episodes",
+        "min q",
+        "ensemble term / progress",
+        "status",
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    reported = {}  # (method, "table1" | "chosen") -> (β, the reported seeds' rows)
+    for method in ("amf", "surprise"):
+        sweep = runs / f"sens_{env}_{method}"
+        if not (sweep / "sweep.json").exists():
+            continue
+        try:
+            chosen = experiments.select_variant(sweep, select)["index"]
+        except ValueError:  # not finished: nothing chosen yet
+            chosen = None
+        for var in json.loads((sweep / "sweep.json").read_text())["variants"]:
+            if not (sweep / var["dir"] / "metrics.jsonl").exists():
+                continue
+            config, rows_by_seed = plot_lib.load_run(sweep / var["dir"])
+            rows, beta = _of_seeds(rows_by_seed, report), var["values"]["env.beta"]
+            if beta == TABLE1_BETA:
+                reported[method, "table1"] = (beta, rows)
+            if var["index"] == chosen:
+                reported[method, "chosen"] = (beta, rows)
+            mark = (lambda x: f"**{x}**") if var["index"] == chosen else str  # noqa: E731
+            score = returns_at(_of_seeds(rows_by_seed, select))
+            cells = [
+                _method(config),
+                mark(f"{beta:g}" + (" (Table 1)" if beta == TABLE1_BETA else "")),
+                mark(f"{np.nanmean(score):.0f}") if np.isfinite(score).any() else "",
+                _mean_std(returns_at(rows)) if rows else "",
+                f"{reached(rows):,}" if rows else "",
+                *(_behaviour_cells(rows) if rows else [""] * 4),
+                var["status"],
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    protocol = SENSITIVITY_PROTOCOL.format(
+        betas=", ".join(f"{b:g}" for b in experiments.SENSITIVITY_BETAS),
+        first=min(*select, *report),
+        last=max(*select, *report),
+        select=_seed_range(select),
+        report=_seed_range(report),
+    )
+    return protocol + "\n\n" + "\n".join(lines) + _sensitivity_welch(reported, report)
+
+
+def _sensitivity_welch(reported: dict, seeds) -> str:
+    """Welch's test of AMF − Surprise on the reported seeds, at Table 1's β and at each
+    method's chosen β, at the env steps both reached; "" where neither pair is there."""
+    out = []
+    for which in ("table1", "chosen"):
+        (beta_a, amf), (beta_s, surprise) = (
+            reported.get((m, which), (None, {})) for m in ("amf", "surprise")
+        )
+        if not amf or not surprise:
+            continue
+        label = f"at Table 1's β = {TABLE1_BETA:g}"
+        if which == "chosen":
+            label = f"each at its chosen β ({beta_a:g}, {beta_s:g})"
+        common = min(reached(amf), reached(surprise))
+        diff, low, high, p = welch(returns_at(amf, common), returns_at(surprise, common))
+        out.append(
+            f"- AMF − Surprise, {label} (seeds {_seed_range(seeds)}, at {common:,} env steps, "
+            f"Welch): {diff:+.0f} [{low:+.0f}, {high:+.0f}] (95 % CI), p = {p:.2g}"
+        )
+    return "\n\n" + "\n".join(out) if out else ""
 
 
 def returns_at(rows_by_seed: dict, steps: int | None = None) -> np.ndarray:
@@ -482,8 +590,9 @@ def main(argv=None) -> int:
 
 
 def _sweep_sections(text: str, runs: Path) -> str:
-    """REPORT.md with each `beta_<env>` table rewritten (the variants' rows) and the chosen
-    β's runs in `beta_<env>_chosen`; a section without its markers is named on stderr."""
+    """REPORT.md with each `beta_<env>` table rewritten (the variants' rows), the chosen
+    β's runs in `beta_<env>_chosen` and the β sensitivity sweeps in `sens_<env>`; a section
+    without its markers is named on stderr."""
     import experiments
 
     for env in BETA_ENVS:
@@ -492,6 +601,7 @@ def _sweep_sections(text: str, runs: Path) -> str:
         tables = {
             f"beta_{env}": sweep_table(sweeps, runs),
             f"beta_{env}_chosen": section_table(chosen, None, runs),
+            f"sens_{env}": sensitivity_table(env, runs),
         }
         for section, table in tables.items():
             pattern = re.compile(

@@ -331,3 +331,105 @@ def test_claims_table_verdicts(tmp_path, monkeypatch):
     diff, low, high, p = report.welch(np.array([50.0, 52, 51, 49]), np.array([10.0, 12, 11, 9]))
     assert f"`low` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}" in rows[0]
     assert "why not" in rows[-1]
+
+
+def _sens_sweep(runs: Path, method: str, finals: dict, status="finished"):
+    """`runs/sens_hopper_<method>/` with one variant per β of `finals` (β -> [15] final
+    returns of seeds 0-14), each seed logging forward velocity `seed` on its rows."""
+    sweep = runs / f"sens_hopper_{method}"
+    variants = []
+    for i, (beta, last) in enumerate(finals.items()):
+        run_dir = sweep / str(i)
+        run_dir.mkdir(parents=True)
+        config = {
+            "env": {"name": "hopper", "beta": beta},
+            "method": {"name": method, "fusion": "alpha", "num_models": 2},
+        }
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(config))
+        rows = [
+            {
+                "iteration": it,
+                "seed": s,
+                "env_steps": 1000 * it,
+                "episode_return": float(last[s]) if it == 2 else 1e6,  # only the last counts
+                "rollout/forward_velocity": float(s),
+            }
+            for it in (1, 2)
+            for s in range(15)
+        ]
+        (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        variants.append({"index": i, "dir": str(i), "values": {"env.beta": beta}, "status": status})
+    (sweep / "sweep.json").write_text(json.dumps({"variants": variants}))
+
+
+def _cells(table: str) -> list[dict]:
+    lines = [line for line in table.splitlines() if line.startswith("|")]
+    header = lines[0].strip("| ").split(" | ")
+    return [dict(zip(header, line[2:-2].split(" | "), strict=True)) for line in lines[2:]]
+
+
+def test_sensitivity_chooses_on_seeds_10_to_14_and_reports_seeds_0_to_9(tmp_path):
+    assert report.TABLE1_BETA == experiments.SENSITIVITY_BETAS[1]
+    rng = np.random.default_rng(0)
+    # AMF: β = 0.2 is best on seeds 10-14 (mean 300), β = 0.002 on seeds 0-9 (and on all 15).
+    amf = {
+        0.2: np.r_[rng.normal(100.0, 20.0, 10), np.full(5, 300.0)],
+        0.02: np.r_[rng.normal(200.0, 20.0, 10), np.full(5, 200.0)],
+        0.002: np.r_[rng.normal(900.0, 20.0, 10), np.full(5, 250.0)],
+    }
+    # Surprise: Table 1's β wins on seeds 10-14.
+    surprise = {
+        b: np.r_[rng.normal(150.0, 30.0, 10), np.full(5, s)]
+        for b, s in ((0.2, 100.0), (0.02, 400.0), (0.002, 50.0))
+    }
+    _sens_sweep(tmp_path, "amf", amf)
+    _sens_sweep(tmp_path, "surprise", surprise)
+    table = report.sensitivity_table("hopper", tmp_path)
+    assert "seeds 10–14 is chosen" in table and "seeds 0–9 of every β are reported" in table
+    rows = _cells(table)
+    assert [(r["method"], r["β"]) for r in rows] == [
+        ("amf", "**0.2**"),
+        ("amf", "0.02 (Table 1)"),
+        ("amf", "0.002"),
+        ("surprise", "0.2"),
+        ("surprise", "**0.02 (Table 1)**"),
+        ("surprise", "0.002"),
+    ]
+    score = "selection score (seeds 10–14)"
+    assert [r[score] for r in rows[:3]] == ["**300**", "200", "250"]
+    for row, last in zip(rows, [*amf.values(), *surprise.values()], strict=True):
+        reported = last[:10]
+        assert row["final return (seeds 0–9)"] == f"{reported.mean():.0f} ± {reported.std():.0f}"
+        assert row["forward velocity"] == "4.50 ± 2.87"  # seeds 0-9's 0..9, not 0..14's
+        assert row["env steps"] == "2,000" and row["status"] == "finished"
+    welch_lines = [line for line in table.splitlines() if line.startswith("- AMF − Surprise")]
+    pairs = [(amf[0.02], surprise[0.02]), (amf[0.2], surprise[0.02])]  # Table 1's; chosen
+    assert len(welch_lines) == 2 and "(0.2, 0.02)" in welch_lines[1]
+    for line, (a, b) in zip(welch_lines, pairs, strict=True):
+        ref = stats.ttest_ind(a[:10], b[:10], equal_var=False)
+        ci = ref.confidence_interval(0.95)
+        diff = a[:10].mean() - b[:10].mean()
+        assert line.endswith(
+            f"{diff:+.0f} [{ci.low:+.0f}, {ci.high:+.0f}] (95 % CI), p = {ref.pvalue:.2g}"
+        )
+
+
+def test_sensitivity_without_runs_and_with_an_unfinished_sweep(tmp_path):
+    empty = report.sensitivity_table("hopper", tmp_path)
+    assert empty.startswith("Selection protocol: three β") and "0.2, 0.02, 0.002" in empty
+    assert empty.splitlines()[-2].startswith("| method | β |") and "AMF −" not in empty
+    _sens_sweep(tmp_path, "amf", {b: np.arange(15.0) for b in (0.2, 0.02)}, "stopped")
+    rows = _cells(report.sensitivity_table("hopper", tmp_path))
+    assert [r["β"] for r in rows] == ["0.2", "0.02 (Table 1)"]  # nothing chosen, no bold
+    assert rows[0]["status"] == "stopped"
+
+
+def test_report_writes_the_sensitivity_sections(tmp_path):
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "REPORT.md").write_text(
+        "<!-- table:sens_hopper -->\nstale\n<!-- /table -->\n"
+        "<!-- table:sens_walker2d -->\nstale\n<!-- /table -->\n"
+    )
+    assert report.main(["--results", str(tmp_path)]) == 0
+    text = (tmp_path / "REPORT.md").read_text()
+    assert "stale" not in text and text.count("Selection protocol: three β") == 2
