@@ -9,10 +9,22 @@ Public API:
 """
 
 import importlib
+import os
 
-from amf_jax.config import TrainConfig
-from amf_jax.meta import MetaBatch, MetaSpec, PolicyState, meta_objective
-from amf_jax.trainer import make_trainer
+# XLA:CPU's default copy insertion copies the replay buffers twice per iteration (the model
+# phase samples them and the rollout writes them in one program); its region analysis does not.
+# Measured (benchmarks/cpu_flags.py): the same metrics to the bit, Hopper AMF at the paper's
+# sizes faster on the CPU. Set here, before any backend exists; a flag the user gave wins, and
+# AMF_JAX_XLA_DEFAULTS=0 leaves XLA_FLAGS alone. XLA:GPU ignores XLA:CPU's flags.
+CPU_XLA_FLAG = "--xla_cpu_copy_insertion_use_region_analysis=true"
+if os.environ.get("AMF_JAX_XLA_DEFAULTS", "1") != "0":
+    _flags = os.environ.get("XLA_FLAGS", "")
+    if CPU_XLA_FLAG.split("=")[0] not in _flags:
+        os.environ["XLA_FLAGS"] = f"{_flags} {CPU_XLA_FLAG}".strip()
+
+from amf_jax.config import TrainConfig  # noqa: E402  (after the flag: a module may make arrays)
+from amf_jax.meta import MetaBatch, MetaSpec, PolicyState, meta_objective  # noqa: E402
+from amf_jax.trainer import make_trainer  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = [

@@ -64,9 +64,13 @@ class MLP(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
+        # Parameters in the default float: float32, or float64 under x64 (flax's own default
+        # stays float32 even then).
+        dtype = jax.dtypes.canonicalize_dtype(jnp.float64)
         for width in self.hidden:
-            x = jnp.tanh(nn.Dense(width, kernel_init=orthogonal(jnp.sqrt(2.0)))(x))
-        return nn.Dense(self.out, kernel_init=orthogonal(self.out_scale))(x)
+            layer = nn.Dense(width, kernel_init=orthogonal(jnp.sqrt(2.0)), param_dtype=dtype)
+            x = jnp.tanh(layer(x))
+        return nn.Dense(self.out, kernel_init=orthogonal(self.out_scale), param_dtype=dtype)(x)
 
 
 class _GaussianPolicy(nn.Module):

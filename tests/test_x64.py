@@ -50,11 +50,6 @@ print(json.dumps({"grad": float(grad), "grad_dtype": grad.dtype.name, "batch": f
                   "state": {k: floats(v) for k, v in state._asdict().items()}, "f32": f32}))
 """
 
-# The flax networks' Dense layers keep flax's default param_dtype (float32) under x64, and
-# their Adam moments follow them; amf_jax/networks.py would pass `param_dtype` to follow the
-# default float. Everything else follows it already.
-NETWORKS = (".policy.", ".value.", ".ext_value.")
-
 
 @pytest.mark.slow
 def test_readme_snippet_and_meta_gradient_under_x64():
@@ -66,8 +61,6 @@ def test_readme_snippet_and_meta_gradient_under_x64():
     assert out["grad_dtype"] == "float64"
     assert out["grad"] == out["grad"] and abs(out["grad"]) < float("inf")
     assert out["batch"] == ["float64"]
-    for path in out["f32"]:  # the networks' Dense parameters and their optimiser states only
-        assert path.startswith(NETWORKS), path
-        assert "opt_state" in path or "['Dense_" in path, path
+    assert out["f32"] == []  # nothing stays float32: the networks' Dense parameters neither
     for field in ("env_state", "replay", "intrinsic", "obs_stats", "episodes"):
         assert out["state"][field] == ["float64"], (field, out["state"][field])
