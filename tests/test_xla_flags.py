@@ -36,4 +36,3 @@ def _flags_after_import(env_extra: dict) -> str | None:
 )
 def test_cpu_flag_at_import(env_extra, expected):
     assert _flags_after_import(env_extra) == expected
-
