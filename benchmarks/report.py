@@ -40,6 +40,8 @@ from amf_jax import plot as plot_lib
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
+FIG2_METHODS = ("amf", "surprise", "curiosity", "hashing", "infogain", "module", "disagreement")
+FIG2_METHODS += ("ppo",)  # = experiments.FIG2_METHODS (tests/test_report.py checks)
 # section -> (experiments, the reference group's experiment for the t-tests)
 SECTIONS = {
     "ppo_core": (["hopper_nodelay_ppo"], None),
@@ -74,6 +76,12 @@ SECTIONS = {
             f"{env}_amf_faithful",
         )
         for env in ("hopper", "walker2d")
+    },
+    # Issue 22, the paper's protocol with the faithful defaults: Hopper and Walker2d at their
+    # 3M budget, Ant at 1M, all eight Fig. 2 methods (whichever have been run).
+    **{
+        f"protocol_{env}": ([f"{env}_{m}{suffix}" for m in FIG2_METHODS], f"{env}_amf{suffix}")
+        for env, suffix in (("hopper", "_3m"), ("walker2d", "_3m"), ("ant", ""))
     },
     "fig3bd_walker2d": (
         [
@@ -476,11 +484,22 @@ CLAIMS = [
         "`halfcheetah_amf` (cpu, 1M): the mean α over ten seeds peaks at ≈ 1.5, dips to −1.4 at "
         "328k, ends at 0.8 ± 4.2; the seeds go different ways (section 3)",
     ),
+    *(
+        (
+            f'Fig. 2 at the paper\'s protocol, {label}: AMF top-level, "the gain is significant"',
+            [(None, f"{env}_amf{suffix}", [f"{env}_{m}{suffix}" for m in FIG2_METHODS[1:]])],
+        )
+        for env, suffix, label in (
+            ("hopper", "_3m", "Hopper at 3M"),
+            ("walker2d", "_3m", "Walker2d at 3M"),
+            ("ant", "", "Ant at 1M"),
+        )
+    ),
     (
-        "Fig. 2, Ant, HalfCheetah, Humanoid, InvertedPendulum",
+        "Fig. 2, HalfCheetah, Humanoid, InvertedPendulum",
         None,
         "not run",
-        "no runs yet (issue 22's list); the GPU time went to Hopper and Walker2d",
+        "no runs yet (issue 22 point 4, after Hopper, Walker2d and Ant)",
     ),
     (
         "§4.1: AMF's variance is much smaller than the intrinsic reward module's",
@@ -493,12 +512,6 @@ CLAIMS = [
         None,
         "not run",
         "only K = 2 was run on HalfCheetah",
-    ),
-    (
-        "Fig. 2, Hopper and Walker2d at 3M steps (the paper's budget)",
-        None,
-        "not run",
-        "every run here stops at 1M steps or earlier",
     ),
 ]
 
@@ -526,8 +539,15 @@ def claims_table(runs: Path) -> str:
             continue
         for platform, amf, others, *kind in rows:
             names = [amf, *others]
+            if platform is None:  # the devices the runs ran on (the faithful defaults)
+                present = [n for n in names if (runs / n / "metrics.jsonl").exists()]
+                platform = ", ".join(sorted(_devices(runs, present))) or "—"
             if not all((runs / n / "metrics.jsonl").exists() for n in names):
-                lines.append(f"| {claim} | {platform} | | | runs missing | **not run** |")
+                done = sum((runs / n / "metrics.jsonl").exists() for n in names)
+                lines.append(
+                    f"| {claim} | {platform} | | | runs missing ({done} of {len(names)} "
+                    "made) | **not run** |"
+                )
                 continue
             if len(_devices(runs, names)) > 1:
                 lines.append(f"| {claim} | {platform} | | | | **mixed platforms** |")

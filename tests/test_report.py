@@ -433,3 +433,12 @@ def test_report_writes_the_sensitivity_sections(tmp_path):
     assert report.main(["--results", str(tmp_path)]) == 0
     text = (tmp_path / "REPORT.md").read_text()
     assert "stale" not in text and text.count("Selection protocol: three β") == 2
+
+
+def test_protocol_sections_and_claims_name_every_fig2_method():
+    assert report.FIG2_METHODS == experiments.FIG2_METHODS
+    for env, suffix in (("hopper", "_3m"), ("walker2d", "_3m"), ("ant", "")):
+        names, reference = report.SECTIONS[f"protocol_{env}"]
+        assert reference == f"{env}_amf{suffix}"
+        assert all(n in experiments.EXPERIMENTS for n in names)
+        assert len(names) == 8
