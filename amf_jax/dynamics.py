@@ -53,6 +53,8 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
+from amf_jax import networks
+
 _OPTIMIZERS = ("trust_region", "adam")
 SCHEDULES = ("phase", "step")
 INITS = ("orthogonal", "glorot")
@@ -146,7 +148,10 @@ def _init_member(key: jax.Array, sizes: tuple[int, ...], cfg: DynamicsConfig) ->
     keys = jax.random.split(key, n_layers)
     if cfg.init == "orthogonal":
         scales = [jnp.sqrt(2.0)] * (n_layers - 1) + [cfg.out_init_scale]
-        inits = [jax.nn.initializers.orthogonal(scale) for scale in scales]
+        # networks.orthogonal draws jax.nn.initializers.orthogonal's matrix without its
+        # LAPACK QR: vmapped QR calls deadlock XLA:CPU's thread pool (seen with 10 seeds of
+        # `method=amf` on 2 cores: both pool threads wait inside lapack_sgeqrf for each other).
+        inits = [networks.orthogonal(scale) for scale in scales]
     else:
         inits = [jax.nn.initializers.glorot_uniform()] * n_layers
     dtype = jnp.zeros(()).dtype  # JAX's default float (float64 under jax_enable_x64)
