@@ -371,6 +371,7 @@ def _write_run_info(run_dir: Path, resumed_at: int | None) -> None:
             "jax": jax.__version__,
             "devices": [str(d) for d in jax.devices()],
             "argv": sys.argv,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),  # amf_jax.CPU_XLA_FLAG among them
         }
     )
     path.write_text(json.dumps(info, indent=1) + "\n")

@@ -107,6 +107,7 @@ def test_reference_run_writes_rows_checkpoints_and_run_info(reference):
     assert steps == [TOTAL - 4, TOTAL - 2, TOTAL]
     info = json.loads((reference / "run_info.json").read_text())["starts"]
     assert len(info) == 1 and info[0]["amf_jax"] and info[0]["resumed_at_iteration"] is None
+    assert "xla_cpu_copy_insertion_use_region_analysis=true" in info[0]["xla_flags"]
     assert (reference / "tb" / "seed_0").is_dir()
     assert (reference / "config.yaml").exists()
     for key in ("episode_return", "amf/alpha", "amf/q", "model/kl", "sps", "ppo/value_loss"):
