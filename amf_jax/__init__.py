@@ -15,12 +15,37 @@ import os
 # phase samples them and the rollout writes them in one program); its region analysis does not.
 # Measured (benchmarks/cpu_flags.py): the same metrics to the bit, Hopper AMF at the paper's
 # sizes faster on the CPU. Set here, before any backend exists; a flag the user gave wins, and
-# AMF_JAX_XLA_DEFAULTS=0 leaves XLA_FLAGS alone. XLA:GPU ignores XLA:CPU's flags.
+# AMF_JAX_XLA_DEFAULTS=0 leaves XLA_FLAGS alone. XLA:GPU ignores XLA:CPU's flags, but XLA
+# aborts on a flag it does not know, so the flag is set only with the jaxlib versions it was
+# checked with (FLAG_JAXLIB).
 CPU_XLA_FLAG = "--xla_cpu_copy_insertion_use_region_analysis=true"
-if os.environ.get("AMF_JAX_XLA_DEFAULTS", "1") != "0":
-    _flags = os.environ.get("XLA_FLAGS", "")
-    if CPU_XLA_FLAG.split("=")[0] not in _flags:
-        os.environ["XLA_FLAGS"] = f"{_flags} {CPU_XLA_FLAG}".strip()
+FLAG_JAXLIB = ("0.10.",)
+
+
+def xla_flags_with_defaults(environ, jaxlib_version: str) -> str | None:
+    """XLA_FLAGS with CPU_XLA_FLAG added, or None to leave XLA_FLAGS as it is (opted out,
+    an untested jaxlib, or the user set the flag)."""
+    flags = environ.get("XLA_FLAGS", "")
+    if environ.get("AMF_JAX_XLA_DEFAULTS", "1") == "0" or not jaxlib_version.startswith(
+        FLAG_JAXLIB
+    ):
+        return None
+    if CPU_XLA_FLAG.split("=")[0] in flags:
+        return None
+    return f"{flags} {CPU_XLA_FLAG}".strip()
+
+
+def _jaxlib_version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("jaxlib")
+    except metadata.PackageNotFoundError:
+        return ""
+
+
+if (_flags := xla_flags_with_defaults(os.environ, _jaxlib_version())) is not None:
+    os.environ["XLA_FLAGS"] = _flags
 
 from amf_jax.config import TrainConfig  # noqa: E402  (after the flag: a module may make arrays)
 from amf_jax.meta import MetaBatch, MetaSpec, PolicyState, meta_objective  # noqa: E402

@@ -36,3 +36,18 @@ def _flags_after_import(env_extra: dict) -> str | None:
 )
 def test_cpu_flag_at_import(env_extra, expected):
     assert _flags_after_import(env_extra) == expected
+
+
+@pytest.mark.parametrize(
+    ("environ", "version", "expected"),
+    [
+        ({}, "0.10.2", amf_jax.CPU_XLA_FLAG),
+        ({"XLA_FLAGS": "--a=1"}, "0.10.0", f"--a=1 {amf_jax.CPU_XLA_FLAG}"),
+        ({}, "0.12.0", None),  # untested: XLA aborts on a flag it does not know
+        ({}, "", None),
+        ({"AMF_JAX_XLA_DEFAULTS": "0"}, "0.10.2", None),
+        ({"XLA_FLAGS": f"{NAME}=false"}, "0.10.2", None),
+    ],
+)
+def test_flag_only_with_the_jaxlib_it_was_checked_with(environ, version, expected):
+    assert amf_jax.xla_flags_with_defaults(environ, version) == expected
