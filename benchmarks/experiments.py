@@ -132,17 +132,27 @@ EXPERIMENTS["hopper_amf_cpu"] = EXPERIMENTS["hopper_amf"]
 # took part in the choice.
 BETA_GRID = (0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 SELECTION_SEEDS = ("seed=100", "num_seeds=5")
-SWEEPS: dict[str, tuple[str, ...]] = {
-    f"beta_{env}_{method}": (
-        "-m",
-        *_merge(PAPER, SELECTION_SEEDS),
-        f"env={env}",
-        f"method={method}",
-        "env.beta=" + ",".join(str(b) for b in BETA_GRID),
-    )
-    for env in ("hopper", "walker2d")
-    for method in ("surprise", "amf", "curiosity", "hashing", "disagreement")
-}
+
+
+def _beta_sweeps(prefix: str, seeds, betas, methods) -> dict[str, tuple[str, ...]]:
+    """One sweep `<prefix>_<env>_<method>` per env (Hopper, Walker2d) and method: every β of
+    `betas` a variant beside the seeds (`seeds`: the seed and num_seeds overrides)."""
+    return {
+        f"{prefix}_{env}_{method}": (
+            "-m",
+            *_merge(PAPER, seeds),
+            f"env={env}",
+            f"method={method}",
+            "env.beta=" + ",".join(str(b) for b in betas),
+        )
+        for env in ("hopper", "walker2d")
+        for method in methods
+    }
+
+
+SWEEPS = _beta_sweeps(
+    "beta", SELECTION_SEEDS, BETA_GRID, ("surprise", "amf", "curiosity", "hashing", "disagreement")
+)
 # name -> (the β sweep it takes its β from, the experiment it reruns with that β on seeds 0-9)
 CHOSEN = {f"{name[5:]}_chosen_beta": (name, name[5:]) for name in SWEEPS}
 
@@ -155,17 +165,9 @@ CHOSEN = {f"{name[5:]}_chosen_beta": (name, name[5:]) for name in SWEEPS}
 SENSITIVITY_BETAS = (0.2, 0.02, 0.002)
 SENSITIVITY_SELECT = tuple(range(10, 15))
 SENSITIVITY_REPORT = tuple(range(10))
-SENSITIVITY = {
-    f"sens_{env}_{method}": (
-        "-m",
-        *_merge(PAPER, ("seed=0", "num_seeds=15")),
-        f"env={env}",
-        f"method={method}",
-        "env.beta=" + ",".join(str(b) for b in SENSITIVITY_BETAS),
-    )
-    for env in ("hopper", "walker2d")
-    for method in ("amf", "surprise")
-}
+SENSITIVITY = _beta_sweeps(
+    "sens", ("seed=0", "num_seeds=15"), SENSITIVITY_BETAS, ("amf", "surprise")
+)
 SWEEPS.update(SENSITIVITY)
 
 

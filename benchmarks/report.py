@@ -33,6 +33,7 @@ import re
 import sys
 from pathlib import Path
 
+import experiments  # benchmarks/ is the script's directory
 import numpy as np
 from scipy import stats
 
@@ -40,8 +41,6 @@ from amf_jax import plot as plot_lib
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
-FIG2_METHODS = ("amf", "surprise", "curiosity", "hashing", "infogain", "module", "disagreement")
-FIG2_METHODS += ("ppo",)  # = experiments.FIG2_METHODS (tests/test_report.py checks)
 # section -> (experiments, the reference group's experiment for the t-tests)
 SECTIONS = {
     "ppo_core": (["hopper_nodelay_ppo"], None),
@@ -80,7 +79,10 @@ SECTIONS = {
     # Issue 22, the paper's protocol with the faithful defaults: Hopper and Walker2d at their
     # 3M budget, Ant at 1M, all eight Fig. 2 methods (whichever have been run).
     **{
-        f"protocol_{env}": ([f"{env}_{m}{suffix}" for m in FIG2_METHODS], f"{env}_amf{suffix}")
+        f"protocol_{env}": (
+            [f"{env}_{m}{suffix}" for m in experiments.FIG2_METHODS],
+            f"{env}_amf{suffix}",
+        )
         for env, suffix in (("hopper", "_3m"), ("walker2d", "_3m"), ("ant", ""))
     },
     "fig3bd_walker2d": (
@@ -135,8 +137,6 @@ SELECTION_PROTOCOL = (
 
 def sweep_table(sweeps: list[str], runs: Path) -> str:
     """One row per variant of each β sweep present under `runs`, the selected one in bold."""
-    import experiments  # benchmarks/ is the script's directory
-
     header = ["sweep", "variant", "β", "seeds", "env steps", "final return", "status"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for sweep in sweeps:
@@ -191,8 +191,6 @@ def sensitivity_table(env: str, runs: Path) -> str:
     (`experiments.SENSITIVITY_SELECT`, `SENSITIVITY_REPORT`), the chosen β in bold; then Welch
     comparisons on the reported seeds, AMF − Surprise at Table 1's β and at each one's chosen
     β. A sweep not finished has no chosen β."""
-    import experiments
-
     select, report = experiments.SENSITIVITY_SELECT, experiments.SENSITIVITY_REPORT
     header = [
         "method",
@@ -487,7 +485,13 @@ CLAIMS = [
     *(
         (
             f'Fig. 2 at the paper\'s protocol, {label}: AMF top-level, "the gain is significant"',
-            [(None, f"{env}_amf{suffix}", [f"{env}_{m}{suffix}" for m in FIG2_METHODS[1:]])],
+            [
+                (
+                    None,
+                    f"{env}_amf{suffix}",
+                    [f"{env}_{m}{suffix}" for m in experiments.FIG2_METHODS[1:]],
+                )
+            ],
         )
         for env, suffix, label in (
             ("hopper", "_3m", "Hopper at 3M"),
@@ -539,14 +543,13 @@ def claims_table(runs: Path) -> str:
             continue
         for platform, amf, others, *kind in rows:
             names = [amf, *others]
+            present = [n for n in names if (runs / n / "metrics.jsonl").exists()]
             if platform is None:  # the devices the runs ran on (the faithful defaults)
-                present = [n for n in names if (runs / n / "metrics.jsonl").exists()]
                 platform = ", ".join(sorted(_devices(runs, present))) or "—"
-            if not all((runs / n / "metrics.jsonl").exists() for n in names):
-                done = sum((runs / n / "metrics.jsonl").exists() for n in names)
+            if len(present) < len(names):
                 lines.append(
-                    f"| {claim} | {platform} | | | runs missing ({done} of {len(names)} "
-                    "made) | **not run** |"
+                    f"| {claim} | {platform} | | | runs missing ({len(present)} of "
+                    f"{len(names)} made) | **not run** |"
                 )
                 continue
             if len(_devices(runs, names)) > 1:
@@ -613,8 +616,6 @@ def _sweep_sections(text: str, runs: Path) -> str:
     """REPORT.md with each `beta_<env>` table rewritten (the variants' rows), the chosen
     β's runs in `beta_<env>_chosen` and the β sensitivity sweeps in `sens_<env>`; a section
     without its markers is named on stderr."""
-    import experiments
-
     for env in BETA_ENVS:
         sweeps = [n for n in experiments.SWEEPS if n.startswith(f"beta_{env}_")]
         chosen = [n for n in experiments.CHOSEN if n.startswith(f"{env}_")]

@@ -264,6 +264,7 @@ def main(argv=None) -> int:
         if proc.returncode or not lines:
             print(proc.stderr[-3000:], file=sys.stderr)
             results.append({"lanes": n, "error": proc.stderr.strip().splitlines()[-1:]})
+            summary = _write(results, args, argv)
             continue
         record = json.loads(lines[-1][len("RESULT ") :])
         record["wall_s"] = time.perf_counter() - t
@@ -279,8 +280,7 @@ def main(argv=None) -> int:
             f"{record['replay_bytes_all_lanes']}",
             flush=True,
         )
-        _write(results, args, argv)
-    summary = _write(results, args, argv)
+        summary = _write(results, args, argv)
     print(json.dumps(summary))
     return 0
 

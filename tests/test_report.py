@@ -436,9 +436,9 @@ def test_report_writes_the_sensitivity_sections(tmp_path):
 
 
 def test_protocol_sections_and_claims_name_every_fig2_method():
-    assert report.FIG2_METHODS == experiments.FIG2_METHODS
     for env, suffix in (("hopper", "_3m"), ("walker2d", "_3m"), ("ant", "")):
         names, reference = report.SECTIONS[f"protocol_{env}"]
         assert reference == f"{env}_amf{suffix}"
         assert all(n in experiments.EXPERIMENTS for n in names)
         assert len(names) == 8
+        assert names == [f"{env}_{m}{suffix}" for m in experiments.FIG2_METHODS]
