@@ -154,7 +154,7 @@ def _init_member(key: jax.Array, sizes: tuple[int, ...], cfg: DynamicsConfig) ->
         inits = [networks.orthogonal(scale) for scale in scales]
     else:
         inits = [jax.nn.initializers.glorot_uniform()] * n_layers
-    dtype = jnp.zeros(()).dtype  # JAX's default float (float64 under jax_enable_x64)
+    dtype = networks.default_float()
     mlp = tuple(
         {"w": w_init(k, (n_in, n_out), dtype), "b": jnp.zeros((n_out,))}
         for w_init, k, n_in, n_out in zip(inits, keys, sizes[:-1], sizes[1:], strict=True)

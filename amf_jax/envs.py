@@ -63,6 +63,8 @@ import warnings
 import jax
 import jax.numpy as jnp
 
+from amf_jax import networks
+
 
 def _quiet_brax_import():
     """Import brax without its import-time noise: mujoco.mjx prints `Failed to import warp`
@@ -95,12 +97,7 @@ ENV_NAMES = tuple(_BRAX_NAMES)
 RESET_POOL = 4  # fresh reset states per env and iteration
 
 
-def _float():
-    """JAX's default float at trace time: float32, or float64 under `jax_enable_x64` (which a
-    notebook may turn on after importing this module)."""
-    return jax.dtypes.canonicalize_dtype(jnp.float64)
-
-
+_float = networks.default_float  # float32, or float64 under jax_enable_x64
 _I32 = jnp.int32
 
 

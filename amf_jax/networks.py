@@ -55,6 +55,12 @@ def orthogonal(scale: float = 1.0):
     return init
 
 
+def default_float():
+    """JAX's default float at trace time: float32, or float64 under `jax_enable_x64` (which a
+    notebook may turn on after importing amf_jax)."""
+    return jax.dtypes.canonicalize_dtype(jnp.float64)
+
+
 class MLP(nn.Module):
     """Dense layers with tanh between them and a linear output layer."""
 
@@ -64,9 +70,7 @@ class MLP(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        # Parameters in the default float: float32, or float64 under x64 (flax's own default
-        # stays float32 even then).
-        dtype = jax.dtypes.canonicalize_dtype(jnp.float64)
+        dtype = default_float()  # flax's own param_dtype stays float32 even under x64
         for width in self.hidden:
             layer = nn.Dense(width, kernel_init=orthogonal(jnp.sqrt(2.0)), param_dtype=dtype)
             x = jnp.tanh(layer(x))

@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from amf_jax import checkpoint, parallel
+from amf_jax import checkpoint, networks, parallel
 from amf_jax import config as config_lib
 from amf_jax import logging as log_lib
 from amf_jax import train as train_lib
@@ -380,7 +380,7 @@ def make_lanes(cfgs: list, swept: list[str]) -> Lanes:
     """The lanes of the variants `cfgs` (validated configs that differ only in `swept`)."""
     base = dataclasses.replace(cfgs[0], resume="")
     num_v, num_s = len(cfgs), base.num_seeds
-    dtype = jnp.zeros(()).dtype  # JAX's default float, as the configs' Python floats become
+    dtype = networks.default_float()  # as the configs' Python floats become
     values = {k: np.asarray([_get(c, k) for c in cfgs], dtype) for k in swept}
     seeds = base.seed + np.arange(num_s)
     one = jax.vmap(jax.random.PRNGKey)(seeds) if num_s > 1 else jax.random.PRNGKey(base.seed)

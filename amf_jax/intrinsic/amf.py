@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from amf_jax import dynamics, fusion, replay, running_stats
+from amf_jax import dynamics, fusion, networks, replay, running_stats
 from amf_jax.intrinsic import common
 
 
@@ -65,7 +65,7 @@ def kld_ensemble(cfg, obs_size: int, action_size: int, k: int) -> KLDEnsemble:
     def init(key):
         # q strongly typed in JAX's default float (float64 under jax_enable_x64): a weak type
         # would differ from the iteration's output and compile the iteration twice.
-        q = jnp.full((k,), 1.0 / k, dtype=jnp.zeros(()).dtype)
+        q = jnp.full((k,), 1.0 / k, dtype=networks.default_float())
         return dynamics.init(key, obs_size + action_size, obs_size, mcfg), q
 
     def update(state, replay_state, obs_stats, key):

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from amf_jax import fusion, replay
+from amf_jax import fusion, networks, replay
 from amf_jax.intrinsic import amf, deterministic
 
 _FLOOR = 1e-12
@@ -37,7 +37,9 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
 
     def init(key):
         models, opt_state = ens.init(key)
-        return MSEState(models, opt_state, jnp.asarray(cfg.method.alpha_init, jnp.zeros(()).dtype))
+        return MSEState(
+            models, opt_state, jnp.asarray(cfg.method.alpha_init, networks.default_float())
+        )
 
     def update(state, replay_state, obs_stats, key):
         key_sample, key_fit = jax.random.split(key)

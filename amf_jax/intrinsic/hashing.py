@@ -23,7 +23,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from amf_jax import running_stats
+from amf_jax import networks, running_stats
 from amf_jax.intrinsic import common
 
 
@@ -100,7 +100,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         lead = traj.reward.shape
         s = running_stats.normalize(obs_stats, common.flatten(traj.raw_next_obs, lead))
         n = counts_with_batch(state, s)
-        bonus = 1.0 / jnp.sqrt(n.astype(jnp.zeros(()).dtype))  # JAX's default float
+        bonus = 1.0 / jnp.sqrt(n.astype(networks.default_float()))
         return jax.lax.stop_gradient(bonus.reshape((1,) + lead))
 
     return common.bonus_method(init, update, reward_input)
