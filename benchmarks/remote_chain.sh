@@ -6,6 +6,10 @@
 # `python benchmarks/experiments.py --import r.tar.gz --out benchmarks/results/runs`. A second
 # call within the machine's warm window (30 s) waits on the same runs.
 #   RUNS="sens_hopper_amf sens_hopper_surprise" DEADLINE=1000 LIMIT=555 bash .snap/benchmarks/remote_chain.sh scaling
+# The device copies the tracked tree plus what is carried, 64 MiB in all: with the committed runs
+# that leaves no room to carry .snap as well, so build it on the device first (carry only .whl;
+# the pyopengl and flask wheels can stay out of .whl, the MJX envs do not import them):
+#   mkdir -p .snap/benchmarks && cp -r amf_jax configs pyproject.toml .snap/ && cp benchmarks/*.py benchmarks/*.sh .snap/benchmarks/
 set -u
 export PYTHONUNBUFFERED=1
 SNAP=$PWD/.snap  # the frozen copy; this script is .snap/benchmarks/remote_chain.sh
