@@ -264,23 +264,22 @@ def main(argv=None) -> int:
         if proc.returncode or not lines:
             print(proc.stderr[-3000:], file=sys.stderr)
             results.append({"lanes": n, "error": proc.stderr.strip().splitlines()[-1:]})
-            summary = _write(results, args, argv)
-            continue
-        record = json.loads(lines[-1][len("RESULT ") :])
-        record["wall_s"] = time.perf_counter() - t
-        record["xla_flags"] = env.get("XLA_FLAGS", "")
-        results.append(record)
-        split = "  ".join(f"{k} {v * 1e3:.1f} ms" for k, v in record["phases_s"].items())
-        print(
-            f"L={n:4d} XLA_FLAGS={record['xla_flags']!r}  "
-            f"{record['iteration_s'] * 1e3:8.1f} ms/it  "
-            f"{record['env_steps_per_s_all_lanes']:9.0f} env steps/s  {split}  compile "
-            f"{record['compile_s']:.0f} s  peak {record['peak_bytes_in_use']}  temp "
-            f"{record['chunk_memory_analysis'].get('temp_size_in_bytes')}  replay "
-            f"{record['replay_bytes_all_lanes']}",
-            flush=True,
-        )
-        summary = _write(results, args, argv)
+        else:
+            record = json.loads(lines[-1][len("RESULT ") :])
+            record["wall_s"] = time.perf_counter() - t
+            record["xla_flags"] = env.get("XLA_FLAGS", "")
+            results.append(record)
+            split = "  ".join(f"{k} {v * 1e3:.1f} ms" for k, v in record["phases_s"].items())
+            print(
+                f"L={n:4d} XLA_FLAGS={record['xla_flags']!r}  "
+                f"{record['iteration_s'] * 1e3:8.1f} ms/it  "
+                f"{record['env_steps_per_s_all_lanes']:9.0f} env steps/s  {split}  compile "
+                f"{record['compile_s']:.0f} s  peak {record['peak_bytes_in_use']}  temp "
+                f"{record['chunk_memory_analysis'].get('temp_size_in_bytes')}  replay "
+                f"{record['replay_bytes_all_lanes']}",
+                flush=True,
+            )
+        summary = _write(results, args, argv)  # after each L: a command stopped later keeps it
     print(json.dumps(summary))
     return 0
 
