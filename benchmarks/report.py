@@ -201,7 +201,7 @@ def sensitivity_table(env: str, runs: Path) -> str:
         "forward velocity",
         "time-limit episodes",
         "min q",
-        "ensemble term / progress",
+        "ensemble term / progress (largest, range over seeds)",
         "status",
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -320,7 +320,9 @@ def _behaviour_cells(rows_by_seed: dict) -> list[str]:
     """Forward velocity per step and the fraction of the last 100 episodes that reached the
     time limit (mean ± σ over seeds, last rows); AMF's smallest mixing weight (mean over seeds,
     and the seeds with q one-hot to 1e-3); the mean over seeds of the ensemble term and the
-    progress of the model whose r^j is the largest most often. Empty where not logged (the runs
+    progress of the model whose r^j is the largest most often, and in brackets the range over
+    seeds of the largest ensemble term of any model (the mean hides a model that specialised:
+    hundreds of nats in one seed, −100 in another average out). Empty where not logged (the runs
     made before these metrics existed)."""
     cells = []
     for key, fmt in (("rollout/forward_velocity", ".2f"), ("episode_time_limit", ".2f")):
@@ -338,7 +340,11 @@ def _behaviour_cells(rows_by_seed: dict) -> list[str]:
     if ens is not None and prog is not None and top is not None and ens.shape[1] > 1:
         j = np.argmax(top, axis=1)  # per seed, the model that sets the bonus most often
         rows = np.arange(len(j))
-        cells.append(f"{ens[rows, j].mean():.2f} / {prog[rows, j].mean():.2f}")
+        largest = ens.max(axis=1)  # per seed, over the models: the specialised one's term
+        cells.append(
+            f"{ens[rows, j].mean():.2f} / {prog[rows, j].mean():.2f}"
+            f" ({largest.min():,.1f}–{largest.max():,.1f})"
+        )
     else:
         cells.append("")
     return cells
@@ -386,7 +392,7 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
         "seeds",
         "env steps",
         "final return",
-        f"return at {common:,} steps",
+        f"return at {common:,} steps" if present else "return at the steps all reached",
         *([f"p vs `{reference}` there (Welch)"] if reference else []),
         "episode length",
         "extrinsic reward / step",
@@ -394,7 +400,7 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
         "forward velocity",
         "time-limit episodes",
         "min q",
-        "ensemble term / progress",
+        "ensemble term / progress (largest, range over seeds)",
         "α",
         "wall",
         "device (runs sharing it)",

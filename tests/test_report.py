@@ -59,6 +59,9 @@ def test_table_compares_at_common_steps_with_welchs_test(tmp_path):
     assert ppo[6] == f"{2 * stats.t.sf(abs(t), df):.2g}"
     assert ppo[7] == "25"  # episode length: mean over seeds of 10 (seed + 1)
     assert "Not run yet: `h_none`." in table
+    # A section none of whose runs exist yet names no step count in its header.
+    empty = report.section_table(["h_none"], "h_none", runs).splitlines()[0]
+    assert "return at the steps all reached" in empty and "0 steps" not in empty
 
 
 def test_table_without_a_reference_run_has_no_p_column(tmp_path):
@@ -264,7 +267,7 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
         r["rollout/forward_velocity"] = 0.5 + s  # last rows: 0.5, 1.5
         r["episode_time_limit"] = 1.0 - s
         r["amf/q"] = [0.2, 0.8] if s == 0 else [1.0, 0.0]  # seed 1 one-hot
-        r["intrinsic/ensemble_term"] = [3.0, 0.1 * (s + 1)]
+        r["intrinsic/ensemble_term"] = [3.0, 0.1] if s == 0 else [-1.0, 0.2]
         r["intrinsic/progress"] = [0.5, 0.02]
         r["intrinsic/largest_fraction"] = [0.9, 0.1] if s == 0 else [0.2, 0.8]
     (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -274,7 +277,8 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
     assert cells["time-limit episodes"] == "0.50 ± 0.50"
     assert cells["min q"] == "0.100 (1/2 one-hot)"
     # seed 0: model 1 largest -> (3.0, 0.5); seed 1: model 2 -> (0.2, 0.02); means over seeds.
-    assert cells["ensemble term / progress"] == "1.60 / 0.26"
+    # In brackets each seed's largest ensemble term over the models (3.0 and 0.2), min–max.
+    assert cells["ensemble term / progress (largest, range over seeds)"] == "1.60 / 0.26 (0.2–3.0)"
     # A run made before these metrics has empty cells, not NaN.
     _run(tmp_path / "runs" / "h_old", "amf", [1.0], 1000)
     header, _, row = report.section_table(["h_old"], None, tmp_path / "runs").splitlines()
