@@ -418,6 +418,8 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
         learns = config.get("method.name") == "amf" and config.get("method.fusion") == "alpha"
         wall = _wall(runs / name)
         when = f"{wall['wall_s']:.0f} s" if "wall_s" in wall else "?"
+        if wall.get("wall_s_complete") is False:  # a segment's time is unknown: a lower bound
+            when = "≥ " + when
         if wall and not wall.get("finished", True):
             when += " (stopped)"
         dev = f"{wall.get('device', '?')} ({wall.get('parallel', 1)})"

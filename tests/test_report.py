@@ -259,6 +259,18 @@ def test_resume_starts_afresh_without_a_checkpoint_and_resumes_a_killed_orchestr
     assert wall["wall_s"] == wall["segments"][1]["wall_s"]
 
 
+def test_wall_cell_is_a_lower_bound_when_a_segments_time_is_unknown(tmp_path):
+    run = _run(tmp_path / "runs" / "h_ppo", "ppo", [1.0], 1000)
+    wall = {"wall_s": 594.8, "finished": True, "device": "cpu", "wall_s_complete": False}
+    (run / "wall.json").write_text(json.dumps(wall))
+    header, _, row = report.section_table(["h_ppo"], None, tmp_path / "runs").splitlines()
+    cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+    assert cells["wall"] == "≥ 595 s"
+    (run / "wall.json").write_text(json.dumps({**wall, "wall_s_complete": True}))
+    header, _, row = report.section_table(["h_ppo"], None, tmp_path / "runs").splitlines()
+    assert " 595 s " in row and "≥" not in row
+
+
 def test_behaviour_columns_from_the_last_rows(tmp_path):
     run = _run(tmp_path / "runs" / "h_amf", "amf", [10.0, 12.0], 2000)
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
