@@ -125,6 +125,8 @@ def summary_figure(runs: Path, path: Path) -> Path | None:
 
 BETA_ENVS = ("hopper", "walker2d")
 TABLE1_BETA = 0.02  # configs/env/{hopper,walker2d}.yaml: Table 1, the middle SENSITIVITY_BETAS
+# The behaviour cells' last column (`_behaviour_cells`), in every table that has them.
+ENSEMBLE_COLUMN = "ensemble term / progress (largest, range over seeds)"
 SELECTION_PROTOCOL = (
     "Selection protocol: each β of the grid ({grid}) ran on seeds 100–104 as one sweep per "
     "method (`python -m amf_jax.train -m env.beta=...`, every β a variant beside the seeds in "
@@ -201,7 +203,7 @@ def sensitivity_table(env: str, runs: Path) -> str:
         "forward velocity",
         "time-limit episodes",
         "min q",
-        "ensemble term / progress (largest, range over seeds)",
+        ENSEMBLE_COLUMN,
         "status",
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -321,8 +323,8 @@ def _behaviour_cells(rows_by_seed: dict) -> list[str]:
     time limit (mean ± σ over seeds, last rows); AMF's smallest mixing weight (mean over seeds,
     and the seeds with q one-hot to 1e-3); the mean over seeds of the ensemble term and the
     progress of the model whose r^j is the largest most often, and in brackets the range over
-    seeds of the largest ensemble term of any model (the mean hides a model that specialised:
-    hundreds of nats in one seed, −100 in another average out). Empty where not logged (the runs
+    seeds of the largest ensemble term of any model (a mean over seeds hides the one model of
+    a seed that specialised, at hundreds to thousands of nats). Empty where not logged (the runs
     made before these metrics existed)."""
     cells = []
     for key, fmt in (("rollout/forward_velocity", ".2f"), ("episode_time_limit", ".2f")):
@@ -400,7 +402,7 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
         "forward velocity",
         "time-limit episodes",
         "min q",
-        "ensemble term / progress (largest, range over seeds)",
+        ENSEMBLE_COLUMN,
         "α",
         "wall",
         "device (runs sharing it)",
