@@ -45,8 +45,11 @@ def main() -> None:
             shutil.move(wheel, full / wheel.name)
             continue
         prefixes = next((p for name, p in DROP.items() if wheel.name.startswith(name)), None)
-        if prefixes is None or (full / wheel.name).exists():
-            continue  # nothing to drop, or slimmed already
+        if prefixes is None:
+            continue
+        with zipfile.ZipFile(wheel) as z:
+            if not any(n.startswith(prefixes) for n in z.namelist()):
+                continue  # slimmed already (a wheel fetched anew is slimmed again)
         shutil.move(wheel, full / wheel.name)
         slim(full / wheel.name, wheel, prefixes)
     size = sum(w.stat().st_size for w in args.wheels.glob("*.whl"))

@@ -54,3 +54,7 @@ def test_drops_test_models_studio_and_the_viewer_wheels_keeps_the_rest(tmp_path)
     ]
     with zipfile.ZipFile(tmp_path / ".whl_full" / "mujoco_mjx-3.17.0-py3-none-any.whl") as z:
         assert mjx[1] in z.namelist()  # the original is kept whole
+    # A wheel fetched anew beside an earlier original is slimmed too.
+    _wheel(wheels / "mujoco_mjx-3.17.0-py3-none-any.whl", mjx)
+    subprocess.run([sys.executable, str(SCRIPT), str(wheels)], check=True)
+    assert members("mujoco_mjx-3.17.0-py3-none-any.whl")[0] == [mjx[0], mjx[2]]
