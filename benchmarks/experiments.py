@@ -381,7 +381,13 @@ def _thin(text: str, every: int) -> str:
 def _run_files(source: Path):
     """(run name, file name, text) of the files to import: from a tar made by `pack`
     (`parent/run/file`), or from a directory of run directories (`source/run/file`), there
-    only runs that have ended (with a `wall.json`), not those still going."""
+    only runs that have ended (with a `wall.json`), not those still going; a run directory
+    itself (one that holds a `metrics.jsonl` and a `wall.json`) is imported as that run."""
+    if source.is_dir() and (source / "wall.json").exists() and (source / "metrics.jsonl").exists():
+        for name in IMPORTED:
+            if (source / name).is_file():
+                yield source.name, name, (source / name).read_text()
+        return
     if source.is_dir():
         for path in sorted(source.glob("*/*")):
             if path.name in IMPORTED and path.is_file() and (path.parent / "wall.json").exists():
@@ -442,7 +448,8 @@ def main(argv=None) -> int:
         "--import",
         dest="source",
         default="",
-        help="copy runs, thinned, into --out from a --tar file or a directory of run directories",
+        help="copy runs, thinned, into --out from a --tar file, a run directory or a directory "
+        "of run directories",
     )
     parser.add_argument("--thin", type=int, default=8, help="--import: keep every N-th row")
     parser.add_argument(
@@ -452,8 +459,19 @@ def main(argv=None) -> int:
     )
     args = parser.parse_args(argv)
     if args.source:
-        for run_dir in import_runs(Path(args.source), Path(args.out), args.thin):
+        if not Path(args.source).exists():
+            print(f"experiments: --import {args.source}: no such path", file=sys.stderr)
+            return 2
+        imported = import_runs(Path(args.source), Path(args.out), args.thin)
+        for run_dir in imported:
             print(run_dir)
+        if not imported:
+            print(
+                f"experiments: --import {args.source}: no finished run found (a run directory "
+                "with metrics.jsonl and wall.json, a directory of them, or a --tar file)",
+                file=sys.stderr,
+            )
+            return 2
         return 0
     if args.list:
         for name, overrides in {**EXPERIMENTS, **SWEEPS}.items():

@@ -86,6 +86,32 @@ def test_report_redraws_a_sections_plots_and_removes_those_its_runs_no_longer_ma
     assert "old" not in table and "| `hopper_nodelay_ppo` | ppo | 2 | 3,000 | 6 ± " in table
 
 
+def test_import_of_a_run_directory_itself_and_of_nothing(tmp_path, capsys):
+    run = tmp_path / "src" / "h_amf_3m"
+    run.mkdir(parents=True)
+    rows = [{"seed": 0, "iteration": it, "env_steps": it} for it in range(1, 20)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (run / "wall.json").write_text("{}")
+    (run / "config.yaml").write_text("seed: 0\n")
+    (run / "log.txt").write_text("not imported\n")
+    assert experiments.main(["--import", str(run), "--out", str(tmp_path / "out")]) == 0
+    got = tmp_path / "out" / "h_amf_3m"
+    assert sorted(p.name for p in got.iterdir()) == ["config.yaml", "metrics.jsonl", "wall.json"]
+    lines = (got / "metrics.jsonl").read_text().splitlines()
+    kept = [json.loads(line)["iteration"] for line in lines]
+    assert kept == [1, 8, 16, 19]
+    # A directory with no finished run in it: one line, exit 2, nothing written.
+    (tmp_path / "empty").mkdir()
+    capsys.readouterr()
+    out = ["--out", str(tmp_path / "o")]
+    assert experiments.main(["--import", str(tmp_path / "empty"), *out]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no finished run found" in err
+    assert not (tmp_path / "o").exists()
+    assert experiments.main(["--import", str(tmp_path / "nope"), *out]) == 2
+    assert "no such path" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("source", ["tar", "dir"])
 def test_import_thins_rows_but_keeps_each_seeds_first_and_last(tmp_path, source):
     rows = [
