@@ -273,6 +273,7 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
     queue = list(names)
     running: dict[str, tuple[subprocess.Popen, float, list[str], object]] = {}
     earlier: dict[str, dict] = {}  # name -> wall.json of the segments before this one
+    lost: dict[str, dict] = {}  # name -> the SEGMENT_MARK a killed orchestrator left
     while queue or running:
         while queue and len(running) < parallel:
             name = queue.pop(0)
@@ -284,6 +285,9 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
             run_dir.mkdir(parents=True, exist_ok=True)
             if state == "resume":
                 earlier[name] = previous
+                mark = run_dir / SEGMENT_MARK
+                if mark.exists():  # a segment whose orchestrator was killed before wall.json
+                    lost[name] = json.loads(mark.read_text())
                 overrides = [f"resume={run_dir}", "progress=lines", *extra]
             else:
                 overrides = _merge(
@@ -294,6 +298,10 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
             print(f"[{time.time() - start:6.0f} s] start {name}: {shlex.join(cmd)}", flush=True)
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
             running[name] = (proc, time.time(), cmd, log)
+            started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(running[name][1]))
+            mark = {"command": "python " + shlex.join(cmd[1:]), "device": device}
+            mark |= {"returncode": None, "wall_s": None, "started": started, "parallel": parallel}
+            (run_dir / SEGMENT_MARK).write_text(json.dumps(mark, indent=2))
         time.sleep(1.0)
         over = bool(received) or bool(deadline and time.time() - start > deadline)
         for name, (proc, t0, cmd, log) in list(running.items()):
@@ -316,8 +324,9 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
                 "stopped_by_signal": signal.Signals(received[0]).name if received else None,
             }
             if name in earlier:
-                record = _with_segments(earlier.pop(name), record)
+                record = _with_segments(earlier.pop(name), record, lost.pop(name, None))
             (out / name / "wall.json").write_text(json.dumps(record, indent=2))
+            (out / name / SEGMENT_MARK).unlink(missing_ok=True)
             print(
                 f"[{t1 - start:6.0f} s] done  {name}: rc {proc.returncode}, {t1 - t0:.0f} s",
                 flush=True,
@@ -328,17 +337,26 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
 
 
 _SEGMENT = ("command", "device", "returncode", "wall_s", "started", "parallel")
+# Written into a run's directory when a segment starts and removed once its wall.json is
+# written: one left behind is a segment whose orchestrator was killed (SIGKILL, the machine
+# taken back), so a resumed run still lists it, with unknown wall time.
+SEGMENT_MARK = "segment.json"
 
 
-def _with_segments(previous: dict, record: dict) -> dict:
+def _with_segments(previous: dict, record: dict, lost: dict | None = None) -> dict:
     """The wall.json of a resumed run: this segment's record, with `segments` listing every
     segment (the earlier ones first; one that left no wall.json, its orchestrator killed,
-    is listed with unknown wall time), `wall_s` the sum of the known ones and `started` the
-    first one's start."""
+    is listed with unknown wall time: from its SEGMENT_MARK `lost` when there is one, else
+    as a segment of which nothing is known), `wall_s` the sum of the known ones and `started`
+    the first one's start."""
     if previous.get("segments"):
         segments = previous["segments"]
-    else:
+    elif previous or lost is None:
         segments = [{k: previous.get(k) for k in _SEGMENT}]
+    else:
+        segments = []
+    if lost is not None:
+        segments = [*segments, {k: lost.get(k) for k in _SEGMENT}]
     segments = [*segments, {k: record[k] for k in _SEGMENT}]
     known = [s["wall_s"] for s in segments if s["wall_s"] is not None]
     return {

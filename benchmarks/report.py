@@ -542,8 +542,9 @@ def claims_table(runs: Path) -> str:
     """One row per claim and platform: AMF's return and, against each other run, the
     difference of the means with its 95 % CI and Welch's p, all at the env steps every run of
     the row reached; the verdict: supported (AMF better than every other run at p < 0.05),
-    partly (than some), not supported (than none), not run (runs missing), mixed platforms
-    (the runs' devices differ: no verdict). A row marked "not_worse" claims no difference:
+    partly (than some), not supported (than none), not run (runs missing; the comparisons
+    with the runs made so far are still shown), mixed platforms (the runs' devices differ:
+    no verdict). A row marked "not_worse" claims no difference:
     supported where the other run is not better at p < 0.05."""
     header = ["claim", "platform", "at env steps", "AMF", "AMF − other (95 % CI), p", "verdict"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -556,20 +557,21 @@ def claims_table(runs: Path) -> str:
             present = [n for n in names if (runs / n / "metrics.jsonl").exists()]
             if platform is None:  # the devices the runs ran on (the faithful defaults)
                 platform = ", ".join(sorted(_devices(runs, present))) or "—"
-            if len(present) < len(names):
-                lines.append(
-                    f"| {claim} | {platform} | | | runs missing ({len(present)} of "
-                    f"{len(names)} made) | **not run** |"
-                )
-                continue
-            if len(_devices(runs, names)) > 1:
+            missing = f"runs missing ({len(present)} of {len(names)} made)"
+            if len(_devices(runs, present)) > 1:
                 lines.append(f"| {claim} | {platform} | | | | **mixed platforms** |")
                 continue
-            loaded = {n: plot_lib.load_run(runs / n)[1] for n in names}
+            made = [n for n in others if n in present]
+            if amf not in present or not made:
+                lines.append(f"| {claim} | {platform} | | | {missing} | **not run** |")
+                continue
+            # With runs missing the row still shows the comparisons made so far (at the steps
+            # those runs all reached), but no verdict: a missing run could change it.
+            loaded = {n: plot_lib.load_run(runs / n)[1] for n in (amf, *made)}
             common = min(reached(r) for r in loaded.values())
             ref = returns_at(loaded[amf], common)
             cells, wins = [], 0
-            for n in others:
+            for n in made:
                 diff, low, high, p = welch(ref, returns_at(loaded[n], common))
                 significant = p < 0.05
                 if kind == ["not_worse"]:
@@ -577,10 +579,15 @@ def claims_table(runs: Path) -> str:
                 else:
                     wins += diff > 0 and significant
                 cells.append(f"`{n}` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}")
+            if len(made) < len(others):
+                cells.append(f"{missing}: so far, no verdict")
+                verdict = "not run"
+            else:
+                verdict = _verdict(wins, len(others))
             lines.append(
                 f"| {claim} | {platform} | {common:,} | `{amf}` {_mean_std(ref)} | "
                 + "<br>".join(cells)
-                + f" | **{_verdict(wins, len(others))}** |"
+                + f" | **{verdict}** |"
             )
     return "\n".join(lines)
 

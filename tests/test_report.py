@@ -285,6 +285,55 @@ def test_resume_starts_afresh_without_a_checkpoint_and_resumes_a_killed_orchestr
     assert wall["wall_s"] == wall["segments"][1]["wall_s"]
 
 
+_STUB_HANG = """
+import pathlib, sys, time
+args = dict(a.split("=", 1) for a in sys.argv[1:])
+run_dir = pathlib.Path(args.get("run_dir") or args["resume"])
+with open(run_dir / "calls", "a") as calls:
+    calls.write(" ".join(sys.argv[1:]) + "\\n")
+n = len((run_dir / "calls").read_text().splitlines())
+if n == 1:  # the first segment stops with a checkpoint
+    (run_dir / "checkpoints" / "24").mkdir(parents=True)
+    sys.exit(143)
+if n == 2:  # the second is still going when its orchestrator is killed
+    time.sleep(60)
+sys.exit(0)
+"""
+
+
+def test_a_segment_whose_orchestrator_was_killed_is_still_listed(tmp_path):
+    stub = tmp_path / "stub.py"
+    stub.write_text(_STUB_HANG)
+    out = tmp_path / "runs"
+    run_dir = out / "hopper_ppo"
+    args = f"['hopper_ppo'], pathlib.Path({str(out)!r}), 1, 0, [], 5.0, ({str(stub)!r},)"
+    code = f"import pathlib, experiments; experiments.run({args}, resume=True)"
+    bench = Path(experiments.__file__).parent
+    for segment in (1, 2):  # the first ends (wall.json), the second's orchestrator is killed
+        orch = subprocess.Popen([sys.executable, "-c", code], cwd=bench)
+        if segment == 1:
+            assert orch.wait(timeout=60) == 0
+            continue
+        t0 = time.time()
+        while len((run_dir / "calls").read_text().splitlines()) < 2 and time.time() - t0 < 60:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        orch.kill()  # SIGKILL: no wall.json for this segment
+        orch.wait()
+        subprocess.run(["pkill", "-KILL", "-f", str(stub)])
+    assert json.loads((run_dir / "wall.json").read_text())["returncode"] == 143
+    assert (run_dir / experiments.SEGMENT_MARK).exists()
+    experiments.run(["hopper_ppo"], out, 1, 0, [], 5.0, (str(stub),), resume=True)
+    wall = json.loads((run_dir / "wall.json").read_text())
+    assert wall["finished"] and not wall["wall_s_complete"]
+    assert [s["returncode"] for s in wall["segments"]] == [143, None, 0]
+    lost = wall["segments"][1]
+    assert lost["wall_s"] is None and lost["command"].endswith(f"resume={run_dir} progress=lines")
+    assert lost["started"] is not None
+    assert wall["wall_s"] == round(wall["segments"][0]["wall_s"] + wall["segments"][2]["wall_s"], 1)
+    assert not (run_dir / experiments.SEGMENT_MARK).exists()
+
+
 def test_wall_cell_is_a_lower_bound_when_a_segments_time_is_unknown(tmp_path):
     run = _run(tmp_path / "runs" / "h_ppo", "ppo", [1.0], 1000)
     wall = {"wall_s": 594.8, "finished": True, "device": "cpu", "wall_s_complete": False}
@@ -355,6 +404,7 @@ def test_claims_table_verdicts(tmp_path, monkeypatch):
         ("no worse than high", [("cpu", "amf", ["high"], "not_worse")]),
         ("mixed", [("cpu", "amf", ["gpu"])]),
         ("missing", [("cpu", "amf", ["nowhere"])]),
+        ("partial", [("cpu", "amf", ["low", "nowhere"])]),
         ("qualitative", None, "not run", "why not"),
     ]
     monkeypatch.setattr(report, "CLAIMS", claims)
@@ -369,9 +419,14 @@ def test_claims_table_verdicts(tmp_path, monkeypatch):
         "mixed platforms",
         "not run",
         "not run",
+        "not run",
     ]
     diff, low, high, p = report.welch(np.array([50.0, 52, 51, 49]), np.array([10.0, 12, 11, 9]))
     assert f"`low` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}" in rows[0]
+    assert "runs missing (1 of 2 made)" in rows[6] and "`" not in rows[6].split("|")[5]
+    # Runs missing: the comparisons made so far are shown, the verdict waits for the rest.
+    assert f"`low` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}" in rows[7]
+    assert "runs missing (2 of 3 made): so far, no verdict" in rows[7]
     assert "why not" in rows[-1]
 
 
