@@ -271,9 +271,10 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
     if parallel > 1:
         env["XLA_PYTHON_CLIENT_MEM_FRACTION"] = f"{0.9 / parallel:.3f}"
     queue = list(names)
-    running: dict[str, tuple[subprocess.Popen, float, list[str], object]] = {}
-    earlier: dict[str, dict] = {}  # name -> wall.json of the segments before this one
-    lost: dict[str, dict] = {}  # name -> the SEGMENT_MARK a killed orchestrator left
+    running: dict[str, tuple[subprocess.Popen, float, dict, object]] = {}
+    # name -> (wall.json of the segments before this one, the SEGMENT_MARK a killed
+    # orchestrator left or None)
+    earlier: dict[str, tuple[dict, dict | None]] = {}
     while queue or running:
         while queue and len(running) < parallel:
             name = queue.pop(0)
@@ -284,10 +285,8 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
                 continue
             run_dir.mkdir(parents=True, exist_ok=True)
             if state == "resume":
-                earlier[name] = previous
-                mark = run_dir / SEGMENT_MARK
-                if mark.exists():  # a segment whose orchestrator was killed before wall.json
-                    lost[name] = json.loads(mark.read_text())
+                mark = run_dir / SEGMENT_MARK  # left by a segment killed before wall.json
+                earlier[name] = (previous, json.loads(mark.read_text()) if mark.exists() else None)
                 overrides = [f"resume={run_dir}", "progress=lines", *extra]
             else:
                 overrides = _merge(
@@ -297,14 +296,19 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
             log = open(run_dir / "log.txt", "a" if state == "resume" else "w")
             print(f"[{time.time() - start:6.0f} s] start {name}: {shlex.join(cmd)}", flush=True)
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
-            running[name] = (proc, time.time(), cmd, log)
-            started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(running[name][1]))
-            mark = {"command": "python " + shlex.join(cmd[1:]), "device": device}
-            mark |= {"returncode": None, "wall_s": None, "started": started, "parallel": parallel}
+            t0 = time.time()
+            head = {  # this segment's fields known at its start (wall.json's and the mark's)
+                "command": "python " + shlex.join(cmd[1:]),
+                "device": device,
+                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
+                "parallel": parallel,
+            }
+            running[name] = (proc, t0, head, log)
+            mark = {**head, "returncode": None, "wall_s": None}
             (run_dir / SEGMENT_MARK).write_text(json.dumps(mark, indent=2))
         time.sleep(1.0)
         over = bool(received) or bool(deadline and time.time() - start > deadline)
-        for name, (proc, t0, cmd, log) in list(running.items()):
+        for name, (proc, t0, head, log) in list(running.items()):
             if over:
                 _stop(proc, grace)
             if proc.poll() is None:
@@ -313,18 +317,19 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
             log.close()
             record = {
                 "name": name,
-                "command": "python " + shlex.join(cmd[1:]),
-                "device": device,
+                "command": head["command"],
+                "device": head["device"],
                 "returncode": proc.returncode,
                 "finished": proc.returncode == 0,
                 "wall_s": round(t1 - t0, 1),
-                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
-                "parallel": parallel,
+                "started": head["started"],
+                "parallel": head["parallel"],
                 "stopped_at_deadline": over and not received,
                 "stopped_by_signal": signal.Signals(received[0]).name if received else None,
             }
             if name in earlier:
-                record = _with_segments(earlier.pop(name), record, lost.pop(name, None))
+                previous, lost = earlier.pop(name)
+                record = _with_segments(previous, record, lost)
             (out / name / "wall.json").write_text(json.dumps(record, indent=2))
             (out / name / SEGMENT_MARK).unlink(missing_ok=True)
             print(
@@ -477,15 +482,16 @@ def main(argv=None) -> int:
     )
     args = parser.parse_args(argv)
     if args.source:
-        if not Path(args.source).exists():
-            print(f"experiments: --import {args.source}: no such path", file=sys.stderr)
+        source = Path(args.source)
+        if not source.exists():
+            print(f"experiments: --import {source}: no such path", file=sys.stderr)
             return 2
-        imported = import_runs(Path(args.source), Path(args.out), args.thin)
+        imported = import_runs(source, Path(args.out), args.thin)
         for run_dir in imported:
             print(run_dir)
         if not imported:
             print(
-                f"experiments: --import {args.source}: no finished run found (a run directory "
+                f"experiments: --import {source}: no finished run found (a run directory "
                 "with metrics.jsonl and wall.json, a directory of them, or a --tar file)",
                 file=sys.stderr,
             )
