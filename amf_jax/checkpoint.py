@@ -5,8 +5,8 @@ optimiser states, the ensemble and its 1-step snapshot, q, α and its optimiser,
 buffer, running statistics, environment states, the PRNG key, counters; with a leading seed
 axis when seeds are vmapped) and a small JSON record (iteration, env steps, the number of
 metric rows written so far). orbax writes each step into a temporary folder and renames it when
-complete, so a run killed while saving leaves the previous checkpoint as the latest; the last
-`keep` are kept. Saving is synchronous: when `save` returns, the checkpoint is on disk.
+complete, so a run killed while saving leaves the previous checkpoint as the latest (the
+partial folder is deleted when the run is resumed); the last `keep` are kept. Saving is synchronous: when `save` returns, the checkpoint is on disk.
 
 A checkpoint damaged afterwards (a truncated data file, an emptied `_METADATA`, a non-finite
 leaf, which the NaN guard never saves) does not stop a resume: `restore_latest` moves it to
@@ -26,6 +26,7 @@ import orbax.checkpoint as ocp
 
 CHECKPOINT_DIR = "checkpoints"
 DAMAGED_DIR = "damaged_checkpoints"
+TMP_MARK = ".orbax-checkpoint-tmp"  # in the name of a save still being written
 
 
 class CheckpointError(RuntimeError):
@@ -33,11 +34,20 @@ class CheckpointError(RuntimeError):
 
 
 def manager(run_dir: str | Path, keep: int) -> ocp.CheckpointManager:
-    """The run's checkpoint manager: steps are iteration counts, the last `keep` are kept."""
+    """The run's checkpoint manager: steps are iteration counts, the last `keep` are kept.
+
+    Opening it first deletes the temporary folders of saves that never completed: a run
+    SIGKILLed while saving leaves `<step>.orbax-checkpoint-tmp[-<time>]`, as large as a
+    checkpoint, which orbax neither lists nor counts against `keep`. (orbax's own
+    `cleanup_tmp_directories` runs in a background thread that only a save waits for.)"""
+    path = Path(run_dir).resolve() / CHECKPOINT_DIR
+    for partial in path.glob(f"*{TMP_MARK}*"):
+        if partial.is_dir():
+            shutil.rmtree(partial)
     options = ocp.CheckpointManagerOptions(
         max_to_keep=keep, enable_async_checkpointing=False, create=True
     )
-    return ocp.CheckpointManager(Path(run_dir).resolve() / CHECKPOINT_DIR, options=options)
+    return ocp.CheckpointManager(path, options=options)
 
 
 def _flat(tree: Any) -> dict:

@@ -68,3 +68,22 @@ def test_no_readable_checkpoint_raises_naming_each_and_moves_nothing(tmp_path):
     assert message.startswith(f"no readable checkpoint in {run / checkpoint.CHECKPOINT_DIR} (4: ")
     assert "; 2: " in message and "\n" not in message
     assert sorted(p.name for p in (run / checkpoint.CHECKPOINT_DIR).iterdir()) == ["2", "4"]
+
+
+def test_a_save_killed_midway_is_cleaned_up_when_the_run_resumes(tmp_path):
+    """A SIGKILL during a save leaves orbax's temporary folder (named as orbax names it, with
+    the partial state and record inside); the next manager deletes it and keeps the rest."""
+    _run_with_checkpoints(tmp_path, steps=(2, 4))
+    partial = tmp_path / checkpoint.CHECKPOINT_DIR / "6.orbax-checkpoint-tmp"
+    for part in ("state.orbax-checkpoint-tmp", "record.orbax-checkpoint-tmp"):
+        (partial / part).mkdir(parents=True)
+        (partial / part / "d").write_bytes(b"\0" * 4096)
+    (partial / "_CHECKPOINT_METADATA").write_text("{}")
+    mngr = checkpoint.manager(tmp_path, keep=5)
+    assert mngr.all_steps() == [2, 4]
+    mngr.close()
+    assert not partial.exists()
+    assert sorted(p.name for p in (tmp_path / checkpoint.CHECKPOINT_DIR).iterdir()) == ["2", "4"]
+    state, record, step, skipped = checkpoint.restore_latest(tmp_path, _tree(0))
+    assert step == 4 and record["iteration"] == 4 and skipped == []
+    np.testing.assert_array_equal(state["w"], _tree(4)["w"])
