@@ -9,11 +9,14 @@ range: the median and mean episode length, how many episodes end within 150 step
 many end above the range, below it, or reach ``--steps``.
 
 Brax (``--backend brax``, needs this project's install) builds the env as the trainer does
-(``amf_jax.envs.make_env``, at each ``--solver`` setting) and steps its unwrapped brax env;
+(``amf_jax.envs.make_env``, at each ``--solver`` setting; ``--collide-all`` lets every geom
+touch the floor, as Gym's do, instead of Brax's four feet) and steps its unwrapped brax env;
 Gym (``--backend gym``) needs ``pip install "gymnasium[mujoco]"`` and steps ``Ant-v4``,
 the model of Gym's ``Ant-v2`` (same XML and healthy range) on the ``mujoco`` bindings.
 
     python benchmarks/ant_episodes.py --backend brax --solver 1/4 4/50
+    python benchmarks/ant_episodes.py --backend brax --collide-all \
+        --out benchmarks/results/ant_episodes_brax_collide_all.json
     python benchmarks/ant_episodes.py --backend gym
 
 Writes ``benchmarks/results/ant_episodes_<backend>.json`` (``--out`` to change).
@@ -69,6 +72,10 @@ def brax_heights(args, iterations: int, ls_iterations: int) -> np.ndarray:
     env = envs.make_env(
         "ant", delay=0, solver_iterations=iterations, ls_iterations=ls_iterations
     ).unwrapped
+    if args.collide_all:  # every body geom collides with the floor, as in Gym's ant.xml
+        contype = np.ones_like(np.asarray(env.sys.geom_contype))
+        contype[0] = np.asarray(env.sys.geom_contype)[0]  # geom 0 is the floor
+        env.sys = env.sys.replace(geom_contype=contype)
 
     @jax.jit
     def run(key):
@@ -106,6 +113,11 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--backend", choices=("brax", "gym"), required=True)
     parser.add_argument("--solver", nargs="+", default=["1/4"], help="brax only: iters/ls")
+    parser.add_argument(
+        "--collide-all",
+        action="store_true",
+        help="brax only: every geom collides with the floor (Brax's ant.xml: only the feet)",
+    )
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
@@ -131,10 +143,12 @@ def main(argv=None):
         import mujoco
 
         result["versions"] = {"brax": brax.__version__, "mujoco": mujoco.__version__}
+        result["collide_all"] = args.collide_all
         settings = {}
         for text in args.solver:
             iterations, ls_iterations = (int(v) for v in text.split("/"))
-            settings[f"mjx {text}"] = brax_heights(args, iterations, ls_iterations)
+            name = f"mjx {text}" + (", all geoms collide" if args.collide_all else "")
+            settings[name] = brax_heights(args, iterations, ls_iterations)
     for name, z in settings.items():
         result["settings"][name] = summary(z)
         print(name, json.dumps(result["settings"][name]), flush=True)
