@@ -6,7 +6,8 @@ buffer, running statistics, environment states, the PRNG key, counters; with a l
 axis when seeds are vmapped) and a small JSON record (iteration, env steps, the number of
 metric rows written so far). orbax writes each step into a temporary folder and renames it when
 complete, so a run killed while saving leaves the previous checkpoint as the latest (the
-partial folder is deleted when the run is resumed); the last `keep` are kept. Saving is synchronous: when `save` returns, the checkpoint is on disk.
+partial folder is deleted when the run is resumed); the last `keep` are kept. Saving is
+synchronous: when `save` returns, the checkpoint is on disk.
 
 A checkpoint damaged afterwards (a truncated data file, an emptied `_METADATA`, a non-finite
 leaf, which the NaN guard never saves) does not stop a resume: `restore_latest` moves it to
