@@ -42,10 +42,10 @@ def first_exits(z: np.ndarray, low: float, high: float) -> dict:
     steps = z.shape[0]
     outside = (z < low) | (z > high)
     left = outside.any(axis=0)
-    first = np.where(left, outside.argmax(axis=0), steps - 1)
+    first = np.where(left, outside.argmax(axis=0), steps - 1)  # the last step if it never left
     z_end = z[first, np.arange(z.shape[1])]
     cause = np.where(~left, "limit", np.where(z_end > high, "high", "low"))
-    return {"lengths": np.where(left, first + 1, steps), "cause": cause}
+    return {"lengths": first + 1, "cause": cause}
 
 
 def summary(z: np.ndarray) -> dict:
@@ -73,8 +73,9 @@ def brax_heights(args, iterations: int, ls_iterations: int) -> np.ndarray:
         "ant", delay=0, solver_iterations=iterations, ls_iterations=ls_iterations
     ).unwrapped
     if args.collide_all:  # every body geom collides with the floor, as in Gym's ant.xml
-        contype = np.ones_like(np.asarray(env.sys.geom_contype))
-        contype[0] = np.asarray(env.sys.geom_contype)[0]  # geom 0 is the floor
+        brax_contype = np.asarray(env.sys.geom_contype)
+        contype = np.ones_like(brax_contype)
+        contype[0] = brax_contype[0]  # geom 0 is the floor
         env.sys = env.sys.replace(geom_contype=contype)
 
     @jax.jit
@@ -141,12 +142,13 @@ def main(argv=None):
     else:
         import brax
         import mujoco
+        from bench_env import _parse_solver  # a sibling script; needs jax, as brax does
 
         result["versions"] = {"brax": brax.__version__, "mujoco": mujoco.__version__}
         result["collide_all"] = args.collide_all
         settings = {}
         for text in args.solver:
-            iterations, ls_iterations = (int(v) for v in text.split("/"))
+            iterations, ls_iterations = _parse_solver(text)
             name = f"mjx {text}" + (", all geoms collide" if args.collide_all else "")
             settings[name] = brax_heights(args, iterations, ls_iterations)
     for name, z in settings.items():
