@@ -119,6 +119,19 @@ for _env in ("hopper", "walker2d"):
         {f"{_env}_{m}_3m": (*PROTOCOL, f"env={_env}", f"method={m}") for m in FIG2_METHODS}
     )
 EXPERIMENTS.update({f"ant_{m}": (*PAPER, "env=ant", f"method={m}") for m in FIG2_METHODS})
+# Point 4, the other three Fig. 2 envs at their budgets: HalfCheetah and Humanoid 1M (PAPER's
+# schedules), InvertedPendulum 3M. Named by budget: `halfcheetah_amf` is an earlier 1M run made
+# before the faithful defaults, kept as a diagnostic.
+for _env in ("halfcheetah", "humanoid"):
+    EXPERIMENTS.update(
+        {f"{_env}_{m}_1m": (*PAPER, f"env={_env}", f"method={m}") for m in FIG2_METHODS}
+    )
+EXPERIMENTS.update(
+    {
+        f"inverted_pendulum_{m}_3m": (*PROTOCOL, "env=inverted_pendulum", f"method={m}")
+        for m in FIG2_METHODS
+    }
+)
 # `hopper_amf` itself, run on the other platform: CPU and GPU round floats differently, so the
 # seeds' trajectories part; how far apart do ten seeds land?
 EXPERIMENTS["hopper_amf_cpu"] = EXPERIMENTS["hopper_amf"]
