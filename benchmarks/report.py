@@ -41,6 +41,18 @@ from amf_jax import plot as plot_lib
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
+# Issue 22's protocol: (env, experiment suffix, label) of the six Fig. 2 envs at their budgets
+# (experiments.py names Hopper, Walker2d and InvertedPendulum `_3m`, HalfCheetah and Humanoid
+# `_1m`; Ant's runs have no suffix).
+PROTOCOL_ENVS = (
+    ("hopper", "_3m", "Hopper at 3M"),
+    ("walker2d", "_3m", "Walker2d at 3M"),
+    ("ant", "", "Ant at 1M"),
+    ("halfcheetah", "_1m", "HalfCheetah at 1M"),
+    ("humanoid", "_1m", "Humanoid at 1M"),
+    ("inverted_pendulum", "_3m", "InvertedPendulum at 3M"),
+)
+
 # section -> (experiments, the reference group's experiment for the t-tests)
 SECTIONS = {
     "ppo_core": (["hopper_nodelay_ppo"], None),
@@ -503,23 +515,16 @@ CLAIMS = [
                 )
             ],
         )
-        for env, suffix, label in (
-            ("hopper", "_3m", "Hopper at 3M"),
-            ("walker2d", "_3m", "Walker2d at 3M"),
-            ("ant", "", "Ant at 1M"),
-        )
+        for env, suffix, label in PROTOCOL_ENVS
     ),
     (
-        "Fig. 2, HalfCheetah, Humanoid, InvertedPendulum",
-        None,
-        "not run",
-        "no runs yet (issue 22 point 4, after Hopper, Walker2d and Ant)",
-    ),
-    (
-        "§4.1: AMF's variance is much smaller than the intrinsic reward module's",
-        None,
-        "not run",
-        "`method=module` has not been run on any environment",
+        "§4.1: AMF's variance is much smaller than the intrinsic reward module's (Fig. 2, "
+        '"in most cases")',
+        "variance",
+        [
+            (label, f"{env}_amf{suffix}", f"{env}_module{suffix}")
+            for env, suffix, label in PROTOCOL_ENVS
+        ],
     ),
     (
         "Fig. 3d, HalfCheetah: return vs K",
@@ -551,6 +556,9 @@ def claims_table(runs: Path) -> str:
     for claim, rows, *static in CLAIMS:
         if rows is None:
             lines.append(f"| {claim} | | | | {static[1]} | **{static[0]}** |")
+            continue
+        if rows == "variance":
+            lines.append(_variance_row(claim, static[0], runs))
             continue
         for platform, amf, others, *kind in rows:
             names = [amf, *others]
@@ -590,6 +598,49 @@ def claims_table(runs: Path) -> str:
                 + f" | **{verdict}** |"
             )
     return "\n".join(lines)
+
+
+def brown_forsythe(a: np.ndarray, b: np.ndarray) -> float:
+    """The p-value of the Brown–Forsythe test that a and b have the same variance (Levene's test
+    on the absolute deviations from each group's median; robust to a few outlying seeds).
+    NaNs are left out."""
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    return float(stats.levene(a, b, center="median").pvalue)
+
+
+def _variance_row(claim: str, pairs: list[tuple[str, str, str]], runs: Path) -> str:
+    """The variance claim's row: for each env where both AMF's and the module's runs exist (on
+    one platform), the σ over seeds of their final returns at the steps both reached, the ratio
+    and the Brown–Forsythe p. Verdict over the envs compared: supported where AMF's σ is the
+    smaller at p < 0.05 in more than half of them, partly in some, not supported in none; not
+    run where no env has both runs."""
+    cells, devices, wins, compared = [], set(), 0, 0
+    for label, amf, module in pairs:
+        if not all((runs / n / "metrics.jsonl").exists() for n in (amf, module)):
+            continue
+        platform = _devices(runs, [amf, module])
+        if len(platform) > 1:
+            cells.append(f"{label}: mixed platforms, not compared")
+            continue
+        devices |= platform
+        a, m = (plot_lib.load_run(runs / n)[1] for n in (amf, module))
+        common = min(reached(a), reached(m))
+        ra, rm = returns_at(a, common), returns_at(m, common)
+        sa, sm = np.nanstd(ra), np.nanstd(rm)
+        p = brown_forsythe(ra, rm)
+        compared += 1
+        wins += sa < sm and p < 0.05
+        cells.append(
+            f"{label} ({common:,} steps): σ `{amf}` {sa:.0f}, `{module}` {sm:.0f}, ratio "
+            f"{sa / sm:.2f}, p = {p:.2g}"
+        )
+    if not compared:
+        why = "<br>".join(cells) or "`method=module` has no protocol run with its AMF run yet"
+        return f"| {claim} | | | | {why} | **not run** |"
+    majority = "supported" if 2 * wins > compared else "partly" if wins else "not supported"
+    cells.append(f"{compared} of {len(pairs)} envs compared (the others not run)")
+    platform = ", ".join(sorted(devices))
+    return f"| {claim} | {platform} | | | " + "<br>".join(cells) + f" | **{majority}** |"
 
 
 def main(argv=None) -> int:

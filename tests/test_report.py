@@ -430,6 +430,51 @@ def test_claims_table_verdicts(tmp_path, monkeypatch):
     assert "why not" in rows[-1]
 
 
+def test_brown_forsythe_is_the_anova_of_absolute_deviations_from_the_median():
+    a, b = np.array([1.0, 2.0, 4.0, 3.0, 9.0]), np.array([10.0, -5.0, 30.0, 2.0])
+    z = [np.abs(x - np.median(x)) for x in (a, b)]
+    grand = np.concatenate(z).mean()
+    between = sum(x.size * (x.mean() - grand) ** 2 for x in z)  # k - 1 = 1 degree of freedom
+    within = sum(((x - x.mean()) ** 2).sum() for x in z) / (a.size + b.size - 2)
+    expected = stats.f.sf(between / within, 1, a.size + b.size - 2)
+    np.testing.assert_allclose(report.brown_forsythe(a, b), expected, rtol=1e-12)
+    np.testing.assert_allclose(report.brown_forsythe(np.append(a, np.nan), b), expected)
+
+
+def test_variance_claim_compares_the_envs_that_have_both_runs(tmp_path, monkeypatch):
+    runs = tmp_path / "runs"
+    tight, wide = [50.0, 51.0, 49.0, 50.5, 49.5, 50.0], [10.0, 90.0, 30.0, 70.0, 0.0, 100.0]
+    _run(runs / "a_amf", "amf", tight, 3000)
+    _run(runs / "a_module", "module", wide, 3000)
+    _run(runs / "b_amf", "amf", wide, 3000)
+    _run(runs / "b_module", "module", tight, 3000)
+    _run(runs / "c_amf", "amf", tight, 3000)  # c's module was not run
+    _run(runs / "d_amf", "amf", tight, 3000)
+    _run(runs / "d_module", "module", wide, 3000)
+    for name in ("a_amf", "a_module", "b_amf", "b_module", "c_amf", "d_amf"):
+        (runs / name / "wall.json").write_text(json.dumps({"device": "cpu"}))
+    (runs / "d_module" / "wall.json").write_text(json.dumps({"device": "H100"}))
+    pairs = [(e.upper(), f"{e}_amf", f"{e}_module") for e in "abcd"]
+
+    def verdict_and_row(pairs):
+        monkeypatch.setattr(report, "CLAIMS", [("variance", "variance", pairs)])
+        row = report.claims_table(runs).splitlines()[2]
+        return row.rsplit("**", 2)[1], row
+
+    verdict, row = verdict_and_row(pairs)
+    assert verdict == "partly"  # smaller in A, larger in B; C has no module, D mixes platforms
+    sa, sm = np.std(tight), np.std(wide)
+    p = report.brown_forsythe(np.array(tight), np.array(wide))
+    assert p < 0.05
+    assert f"A (3,000 steps): σ `a_amf` {sa:.0f}, `a_module` {sm:.0f}, ratio {sa / sm:.2f}" in row
+    assert f"p = {p:.2g}" in row and "D: mixed platforms" in row and "C (" not in row
+    assert "2 of 4 envs compared" in row and row.split(" | ")[1] == "cpu"
+    assert verdict_and_row(pairs[:1])[0] == "supported"
+    assert verdict_and_row(pairs[1:2])[0] == "not supported"
+    verdict, row = verdict_and_row(pairs[2:3])
+    assert verdict == "not run" and "no protocol run" in row
+
+
 def _sens_sweep(runs: Path, method: str, finals: dict, status="finished"):
     """`runs/sens_hopper_<method>/` with one variant per β of `finals` (β -> [15] final
     returns of seeds 0-14), each seed logging forward velocity `seed` on its rows."""
@@ -539,3 +584,8 @@ def test_protocol_sections_and_claims_name_every_fig2_method():
         assert all(n in experiments.EXPERIMENTS for n in names)
         assert len(names) == 8
         assert names == [f"{env}_{m}{suffix}" for m in experiments.FIG2_METHODS]
+    # Every protocol env's claim rows name experiments that experiments.py can run.
+    for env, suffix, _ in report.PROTOCOL_ENVS:
+        assert all(
+            f"{env}_{m}{suffix}" in experiments.EXPERIMENTS for m in experiments.FIG2_METHODS
+        )
