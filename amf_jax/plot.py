@@ -174,18 +174,30 @@ def _panels(plt, n: int):
     return fig, list(axes.flat[:n])
 
 
+def label_colours(envs: dict[str, list[dict]]) -> dict[str, str]:
+    """One matplotlib cycle colour per group label over all panels, in first-seen order, so a
+    method keeps its colour from env to env (a panel's own cycle would restart at C0)."""
+    colours: dict[str, str] = {}
+    for gs in envs.values():
+        for g in gs:
+            colours.setdefault(g["label"], f"C{len(colours) % 10}")
+    return colours
+
+
 def _band_plot(plt, groups: list[dict], key: str, ylabel: str, path: Path) -> Path | None:
     envs = {e: [g for g in gs if curve(g, key)[0].size] for e, gs in _by_env(groups).items()}
     envs = {e: gs for e, gs in envs.items() if gs}
     if not envs:
         return None
     fig, axes = _panels(plt, len(envs))
+    colours = label_colours(envs)
     for ax, (env, gs) in zip(axes, envs.items(), strict=True):
         for g in gs:
             x, mean, std, n = curve(g, key)
             label = textwrap.fill(f"{g['label']} [{n} seed{'s' * (n > 1)}]", 64)
-            (line,) = ax.plot(x, mean, lw=1.6, label=label)
-            ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+            colour = colours[g["label"]]
+            ax.plot(x, mean, lw=1.6, label=label, color=colour)
+            ax.fill_between(x, mean - std, mean + std, color=colour, alpha=0.2, lw=0)
         ax.set_title(env)
         ax.set_xlabel("env steps")
         ax.set_ylabel(ylabel)

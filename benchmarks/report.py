@@ -113,10 +113,10 @@ SECTIONS = {
 
 
 # The README's one figure: Fig. 2-style, one platform (the H100 runs of section 5).
+# The README's figure: the paper's protocol (issue 22), every Fig. 2 method made so far, one
+# panel per env (one platform: the CPU).
 SUMMARY = [
-    f"{env}_{name}"
-    for env in ("hopper", "walker2d")
-    for name in ("amf_faithful_hold", "amf_faithful", "surprise_faithful", "ppo_gpu")
+    f"{env}_{m}{suffix}" for env, suffix, _ in PROTOCOL_ENVS for m in experiments.FIG2_METHODS
 ]
 
 

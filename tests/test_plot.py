@@ -87,6 +87,29 @@ def test_cli_writes_the_three_pngs(runs, tmp_path, capsys):
     ]
 
 
+def test_a_label_keeps_its_colour_in_every_env_panel(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [_run(tmp_path / "h_amf", "amf", 2, [0]), _run(tmp_path / "h_ppo", "ppo", 2, [0])]
+    walker = [_run(tmp_path / "w_ppo", "ppo", 2, [0])]  # ppo comes first in this panel
+    config = yaml.safe_load((walker[0] / "config.yaml").read_text())
+    config["env"]["name"] = "walker2d"
+    (walker[0] / "config.yaml").write_text(yaml.safe_dump(config))
+    closed = []
+    monkeypatch.setattr(plt, "close", closed.append)
+    plot._band_plot(plt, plot.group_runs(runs + walker), "episode_return", "r", tmp_path / "a.png")
+    hopper, walker2d = closed[0].axes
+    colour = {
+        ax.get_title(): {ln.get_label(): ln.get_color() for ln in ax.lines}
+        for ax in (hopper, walker2d)
+    }
+    assert colour["hopper"]["ppo [1 seed]"] == colour["walker2d"]["ppo [1 seed]"] == "C1"
+    assert colour["hopper"]["amf [1 seed]"] == "C0"
+
+
 def test_no_k_plot_when_runs_share_k(runs, tmp_path):
     paths = plot.plot(runs[:2], tmp_path / "p")
     assert sorted(p.name for p in paths) == ["alpha.png", "learning_curves.png"]
