@@ -112,7 +112,6 @@ SECTIONS = {
 }
 
 
-# The README's one figure: Fig. 2-style, one platform (the H100 runs of section 5).
 # The README's figure: the paper's protocol (issue 22), every Fig. 2 method made so far, one
 # panel per env (one platform: the CPU).
 SUMMARY = [
@@ -632,7 +631,7 @@ def _variance_row(claim: str, pairs: list[tuple[str, str, str]], runs: Path) -> 
         wins += sa < sm and p < 0.05
         cells.append(
             f"{label} ({common:,} steps): σ `{amf}` {sa:.0f}, `{module}` {sm:.0f}, ratio "
-            f"{sa / sm:.2f}, p = {p:.2g}"
+            f"{sa / sm if sm else float('inf'):.2f}, p = {p:.2g}"
         )
     if not compared:
         why = "<br>".join(cells) or "`method=module` has no protocol run with its AMF run yet"
