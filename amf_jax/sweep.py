@@ -716,6 +716,5 @@ def main(argv: list[str]) -> int:
     except Exception as err:
         if not train_lib._is_oom(err):
             raise
-        first = str(err).strip().splitlines()[0][:160]
-        print(f"amf_jax.train: out of device memory ({first}); fewer lanes fit", file=sys.stderr)
+        print(train_lib._resource_line(err, "Fewer lanes fit"), file=sys.stderr)
         return 2

@@ -736,6 +736,24 @@ def _is_oom(err: BaseException) -> bool:
     return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
 
 
+DISK_FULL_FIX = (
+    "free space there; resume=RUN_DIR continues from the last complete checkpoint (the partial "
+    "one is deleted), and keep_checkpoints=1 keeps fewer"
+)
+
+
+def _resource_line(err: BaseException, oom_fix: str) -> str:
+    """One line for a RESOURCE_EXHAUSTED error: a full disk (orbax's checkpoint writer reports
+    ENOSPC as RESOURCE_EXHAUSTED too) or out of device memory."""
+    text = str(err)
+    if "No space left on device" in text or "os_error_code='28'" in text:
+        where = re.search(r'local file "([^"]+)"', text)
+        path = f" writing {where.group(1)}" if where else ""
+        return f"amf_jax.train: out of disk space{path}: {DISK_FULL_FIX}"
+    first = text.strip().splitlines()[0][:160]
+    return f"amf_jax.train: out of device memory ({first}). {oom_fix}"
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     from amf_jax import sweep  # `-m`/`--multirun`, or resume= of a sweep: amf_jax/sweep.py
@@ -776,8 +794,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:
         if not _is_oom(err):
             raise
-        first = str(err).strip().splitlines()[0][:160]
-        print(f"amf_jax.train: out of device memory ({first}). {OOM_FIX}", file=sys.stderr)
+        print(_resource_line(err, OOM_FIX), file=sys.stderr)
         return 2
     return 0
 

@@ -175,6 +175,26 @@ def test_out_of_device_memory_is_one_line_with_the_fix(monkeypatch, capsys):
     )
 
 
+def test_a_full_disk_while_checkpointing_is_not_called_out_of_device_memory(monkeypatch, capsys):
+    # What orbax raised when /tmp filled up during a CPU run's checkpoint (a ValueError whose
+    # text starts with RESOURCE_EXHAUSTED, as XLA's out-of-memory errors do).
+    path = "/tmp/r/checkpoints/440.orbax-checkpoint-tmp/state.orbax-checkpoint-tmp/ocdbt.process_0/"
+
+    def full(cfg, verbose=True):
+        raise ValueError(
+            f'RESOURCE_EXHAUSTED: Error writing "0023/0.0" in OCDBT database at local file "{path}"'
+            ': Failed writing: "d/92a5": Failed to write 73125888 bytes to file 44: No space left'
+            " on device [os_error_code='28']"
+        )
+
+    monkeypatch.setattr(train, "train", full)
+    rc, _, err = _main(capsys, "preset=smoke")
+    assert rc == 2
+    line = _one_line(err)
+    assert line.startswith(f"amf_jax.train: out of disk space writing {path}: free space there")
+    assert "device memory" not in line and "resume=RUN_DIR" in line
+
+
 def test_other_runtime_errors_are_not_hidden(monkeypatch):
     def broken(cfg, verbose=True):
         raise RuntimeError("something else")
