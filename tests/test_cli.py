@@ -158,17 +158,24 @@ def test_resume_of_a_damaged_run_config_is_one_line_exit_2(tmp_path, capsys):
     assert rc == 2 and "is not a run's config" in _one_line(err)
 
 
-def test_out_of_device_memory_is_one_line_with_the_fix(monkeypatch, capsys):
-    def oom(cfg, verbose=True):
-        raise RuntimeError(
-            "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 61203283968 bytes.\n"
-            "BufferAssignment OOM Debugging.\n..."
-        )
+def _line_when_train_raises(monkeypatch, capsys, error: Exception) -> str:
+    """The CLI's one stderr line (exit code 2 asserted) when training raises `error`."""
 
-    monkeypatch.setattr(train, "train", oom)
+    def raising(cfg, verbose=True):
+        raise error
+
+    monkeypatch.setattr(train, "train", raising)
     rc, _, err = _main(capsys, "preset=smoke")
     assert rc == 2
-    line = _one_line(err)
+    return _one_line(err)
+
+
+def test_out_of_device_memory_is_one_line_with_the_fix(monkeypatch, capsys):
+    oom = RuntimeError(
+        "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 61203283968 bytes.\n"
+        "BufferAssignment OOM Debugging.\n..."
+    )
+    line = _line_when_train_raises(monkeypatch, capsys, oom)
     assert line.startswith("amf_jax.train: out of device memory (RESOURCE_EXHAUSTED: Out of")
     assert (
         "XLA_PYTHON_CLIENT_MEM_FRACTION=" in line and "XLA_PYTHON_CLIENT_PREALLOCATE=false" in line
@@ -180,17 +187,12 @@ def test_a_full_disk_while_checkpointing_is_not_called_out_of_device_memory(monk
     # text starts with RESOURCE_EXHAUSTED, as XLA's out-of-memory errors do).
     path = "/tmp/r/checkpoints/440.orbax-checkpoint-tmp/state.orbax-checkpoint-tmp/ocdbt.process_0/"
 
-    def full(cfg, verbose=True):
-        raise ValueError(
-            f'RESOURCE_EXHAUSTED: Error writing "0023/0.0" in OCDBT database at local file "{path}"'
-            ': Failed writing: "d/92a5": Failed to write 73125888 bytes to file 44: No space left'
-            " on device [os_error_code='28']"
-        )
-
-    monkeypatch.setattr(train, "train", full)
-    rc, _, err = _main(capsys, "preset=smoke")
-    assert rc == 2
-    line = _one_line(err)
+    full = ValueError(
+        f'RESOURCE_EXHAUSTED: Error writing "0023/0.0" in OCDBT database at local file "{path}"'
+        ': Failed writing: "d/92a5": Failed to write 73125888 bytes to file 44: No space left'
+        " on device [os_error_code='28']"
+    )
+    line = _line_when_train_raises(monkeypatch, capsys, full)
     assert line.startswith(f"amf_jax.train: out of disk space writing {path}: free space there")
     assert "device memory" not in line and "resume=RUN_DIR" in line
 
