@@ -27,6 +27,7 @@ group are compared at the env steps all of them reached.
 """
 
 import argparse
+import gzip
 import json
 import sys
 import textwrap
@@ -52,12 +53,36 @@ def _flatten(tree: dict, prefix: str = "") -> dict:
     return out
 
 
+METRICS = "metrics.jsonl"
+# The committed runs (benchmarks/results) keep their metrics gzipped: JSONL shrinks about 8x,
+# and the tree is carried to the GPU machine with a 64 MiB limit.
+METRICS_GZ = METRICS + ".gz"
+
+
+def metrics_path(run_dir: str | Path) -> Path | None:
+    """A run's metrics: metrics.jsonl as the trainer writes it, else metrics.jsonl.gz as
+    `benchmarks/experiments.py --import` stores it; None when there is neither."""
+    for name in (METRICS, METRICS_GZ):
+        if (path := Path(run_dir) / name).is_file():
+            return path
+    return None
+
+
+def read_metrics(run_dir: str | Path) -> str:
+    """The text of a run's metrics.jsonl (gunzipped where it is stored compressed)."""
+    path = metrics_path(run_dir)
+    if path is None:
+        raise FileNotFoundError(f"no {METRICS} or {METRICS_GZ} in {run_dir}")
+    data = path.read_bytes()
+    return (gzip.decompress(data) if path.name == METRICS_GZ else data).decode()
+
+
 def load_run(run_dir: str | Path) -> tuple[dict, dict[int, list[dict]]]:
-    """(flat config, {seed: rows}) of a run directory (config.yaml and metrics.jsonl)."""
+    """(flat config, {seed: rows}) of a run directory (config.yaml and its metrics)."""
     run_dir = Path(run_dir)
     config = _flatten(yaml.safe_load((run_dir / "config.yaml").read_text()))
     seeds: dict[int, list[dict]] = {}
-    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
+    for line in read_metrics(run_dir).splitlines():
         if line.strip():
             row = json.loads(line)
             seeds.setdefault(int(row.get("seed", config.get("seed", 0))), []).append(row)
@@ -360,9 +385,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("runs", nargs="+", help="run directories (config.yaml + metrics.jsonl)")
     parser.add_argument("--out", help="folder for the PNGs (default: the first run directory)")
     args = parser.parse_args(argv)
-    missing = [r for r in args.runs if not (Path(r) / "metrics.jsonl").exists()]
+    missing = [r for r in args.runs if metrics_path(r) is None]
     if missing:
-        print(f"amf_jax.plot: no metrics.jsonl in {', '.join(missing)}", file=sys.stderr)
+        print(f"amf_jax.plot: no metrics.jsonl(.gz) in {', '.join(missing)}", file=sys.stderr)
         return 2
     for path in plot(args.runs, args.out or args.runs[0]):
         print(path)

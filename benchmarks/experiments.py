@@ -21,6 +21,7 @@ of its segments, and its `wall_s` is their sum.
 """
 
 import argparse
+import gzip
 import json
 import os
 import shlex
@@ -194,7 +195,7 @@ def select_variant(sweep_dir: Path, seeds=None) -> dict:
         if var["status"] != "finished":
             raise ValueError(f"{sweep_dir}: variant {var['index']} is {var['status']}")
         last: dict[int, float] = {}
-        for line in (sweep_dir / var["dir"] / "metrics.jsonl").read_text().splitlines():
+        for line in _metrics_text(sweep_dir / var["dir"]).splitlines():
             row = json.loads(line)
             if row.get("episode_return") is not None and (seeds is None or row["seed"] in seeds):
                 last[row["seed"]] = row["episode_return"]
@@ -398,6 +399,17 @@ def pack(out: Path, tar_path: Path) -> None:
 
 
 IMPORTED = ("config.yaml", "wall.json", "run_info.json", "metrics.jsonl")
+METRICS_GZ = "metrics.jsonl.gz"  # amf_jax.plot.METRICS_GZ: how committed runs store their rows
+
+
+def _metrics_text(run_dir: Path) -> str:
+    """A run's metrics.jsonl text, from the trainer's file or a committed run's .gz (the reader
+    of amf_jax.plot, which this module does not import: jax takes seconds)."""
+    if (run_dir / "metrics.jsonl").is_file():
+        return (run_dir / "metrics.jsonl").read_text()
+    return gzip.decompress((run_dir / METRICS_GZ).read_bytes()).decode()
+
+
 SWEEP_FILE = "sweep.json"  # amf_jax.sweep.SWEEP_FILE (not imported: jax takes seconds)
 
 
@@ -450,14 +462,19 @@ def _run_files(source: Path):
 def import_runs(source: Path, dest: Path, every: int) -> list[Path]:
     """Copy runs into `dest` from a tar of `pack` or a directory of run directories (a run
     made on this machine): config.yaml, wall.json, run_info.json, and metrics.jsonl thinned
-    by `_thin`; checkpoints, TensorBoard events and logs stay out of the repository."""
+    by `_thin` and stored gzipped as metrics.jsonl.gz (no timestamp in the header, so the same
+    rows give the same bytes); checkpoints, TensorBoard events and logs stay out of the
+    repository."""
     done = []
     for run, name, text in _run_files(source):
         run_dir = dest / run
         run_dir.mkdir(parents=True, exist_ok=True)
         if name == "metrics.jsonl":
-            text = _thin(text, every)
+            data = _thin(text, every).encode()
+            (run_dir / METRICS_GZ).write_bytes(gzip.compress(data, compresslevel=9, mtime=0))
+            (run_dir / name).unlink(missing_ok=True)  # an earlier, uncompressed import
             done.append(run_dir)
+            continue
         (run_dir / name).write_text(text)
     return done
 

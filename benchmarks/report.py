@@ -2,7 +2,7 @@
 
     python benchmarks/report.py            # plots under benchmarks/results/report/, tables in place
 
-The runs are `benchmarks/results/runs/<experiment>/` (config.yaml, metrics.jsonl, wall.json),
+The runs are `benchmarks/results/runs/<experiment>/` (config.yaml, metrics.jsonl.gz, wall.json),
 brought back from the device by `benchmarks/experiments.py`. For each section below, the plots
 are drawn by `amf_jax.plot` from the section's runs, and the table between the markers
 `<!-- table:SECTION -->` and `<!-- /table -->` of REPORT.md is rewritten: per group of runs
@@ -124,7 +124,7 @@ def summary_figure(runs: Path, path: Path) -> Path | None:
     import shutil
     import tempfile
 
-    present = [runs / n for n in SUMMARY if (runs / n / "metrics.jsonl").exists()]
+    present = [runs / n for n in SUMMARY if plot_lib.metrics_path(runs / n)]
     if not present:
         return None
     with tempfile.TemporaryDirectory() as tmp:
@@ -163,7 +163,7 @@ def sweep_table(sweeps: list[str], runs: Path) -> str:
             chosen = None
         for var in record["variants"]:
             run_dir = runs / sweep / var["dir"]
-            if not (run_dir / "metrics.jsonl").exists():
+            if not plot_lib.metrics_path(run_dir):
                 continue
             _, rows_by_seed = plot_lib.load_run(run_dir)
             mark = (lambda x: f"**{x}**") if var["index"] == chosen else str  # noqa: E731
@@ -228,7 +228,7 @@ def sensitivity_table(env: str, runs: Path) -> str:
         except ValueError:  # not finished: nothing chosen yet
             chosen = None
         for var in json.loads((sweep / "sweep.json").read_text())["variants"]:
-            if not (sweep / var["dir"] / "metrics.jsonl").exists():
+            if not plot_lib.metrics_path(sweep / var["dir"]):
                 continue
             config, rows_by_seed = plot_lib.load_run(sweep / var["dir"])
             rows, beta = _of_seeds(rows_by_seed, report), var["values"]["env.beta"]
@@ -393,8 +393,8 @@ def _mean_std(x: np.ndarray, fmt: str = ".0f") -> str:
 
 
 def section_table(names: list[str], reference: str | None, runs: Path) -> str:
-    present = [runs / n for n in names if (runs / n / "metrics.jsonl").exists()]
-    missing = [n for n in names if not (runs / n / "metrics.jsonl").exists()]
+    present = [runs / n for n in names if plot_lib.metrics_path(runs / n)]
+    missing = [n for n in names if not plot_lib.metrics_path(runs / n)]
     loaded = {d.name: plot_lib.load_run(d) for d in present}
     # Runs stopped at a deadline reach fewer steps: the test compares all at the steps all reached.
     common = min((reached(rows) for _, rows in loaded.values()), default=0)
@@ -561,7 +561,7 @@ def claims_table(runs: Path) -> str:
             continue
         for platform, amf, others, *kind in rows:
             names = [amf, *others]
-            present = [n for n in names if (runs / n / "metrics.jsonl").exists()]
+            present = [n for n in names if plot_lib.metrics_path(runs / n)]
             if platform is None:  # the devices the runs ran on (the faithful defaults)
                 platform = ", ".join(sorted(_devices(runs, present))) or "—"
             missing = f"runs missing ({len(present)} of {len(names)} made)"
@@ -615,7 +615,7 @@ def _variance_row(claim: str, pairs: list[tuple[str, str, str]], runs: Path) -> 
     run where no env has both runs."""
     cells, devices, wins, compared = [], set(), 0, 0
     for label, amf, module in pairs:
-        if not all((runs / n / "metrics.jsonl").exists() for n in (amf, module)):
+        if not all(plot_lib.metrics_path(runs / n) for n in (amf, module)):
             continue
         platform = _devices(runs, [amf, module])
         if len(platform) > 1:
@@ -651,7 +651,7 @@ def main(argv=None) -> int:
     report = results / "REPORT.md"
     text = report.read_text()
     for section, (names, reference) in SECTIONS.items():
-        present = [runs / n for n in names if (runs / n / "metrics.jsonl").exists()]
+        present = [runs / n for n in names if plot_lib.metrics_path(runs / n)]
         if present:
             drawn = plot_lib.plot(present, results / "report" / section)
             for path in drawn:

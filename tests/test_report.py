@@ -1,5 +1,6 @@
 """benchmarks/report.py and benchmarks/experiments.py: the report's numbers and the run import."""
 
+import gzip
 import io
 import json
 import signal
@@ -96,8 +97,8 @@ def test_import_of_a_run_directory_itself_and_of_nothing(tmp_path, capsys):
     (run / "log.txt").write_text("not imported\n")
     assert experiments.main(["--import", str(run), "--out", str(tmp_path / "out")]) == 0
     got = tmp_path / "out" / "h_amf_3m"
-    assert sorted(p.name for p in got.iterdir()) == ["config.yaml", "metrics.jsonl", "wall.json"]
-    lines = (got / "metrics.jsonl").read_text().splitlines()
+    assert sorted(p.name for p in got.iterdir()) == ["config.yaml", "metrics.jsonl.gz", "wall.json"]
+    lines = gzip.decompress((got / "metrics.jsonl.gz").read_bytes()).decode().splitlines()
     kept = [json.loads(line)["iteration"] for line in lines]
     assert kept == [1, 8, 16, 19]
     # A directory with no finished run in it: one line, exit 2, nothing written.
@@ -141,14 +142,40 @@ def test_import_thins_rows_but_keeps_each_seeds_first_and_last(tmp_path, source)
         (src / "running" / "metrics.jsonl").write_text(json.dumps(rows[0]) + "\n")
     (run_dir,) = experiments.import_runs(src, tmp_path / "out", every=8)
     assert run_dir == tmp_path / "out" / "r"
-    kept = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    text = gzip.decompress((run_dir / "metrics.jsonl.gz").read_bytes()).decode()
+    kept = [json.loads(line) for line in text.splitlines()]
     assert sorted({r["iteration"] for r in kept}) == [41, 48, 56, 61]
     assert len(kept) == 8
     assert sorted(p.name for p in run_dir.iterdir()) == [
         "config.yaml",
-        "metrics.jsonl",
+        "metrics.jsonl.gz",
         "wall.json",
     ]
+
+
+def test_an_imported_run_reads_back_as_the_run_it_came_from(tmp_path):
+    """Committed runs are gzipped: plot.load_run and select_variant read them as the trainer's
+    files, a second import of the same rows gives the same bytes (no timestamp), and an
+    earlier uncompressed import is replaced, not kept beside."""
+    from amf_jax import plot
+
+    src = _run(tmp_path / "src" / "r", "amf", [10.0, 12.0], 3000)
+    (src / "wall.json").write_text("{}")
+    dest = tmp_path / "out"
+    (dest / "r").mkdir(parents=True)
+    (dest / "r" / "metrics.jsonl").write_text("stale\n")
+    (run_dir,) = experiments.import_runs(src, dest, every=1)
+    assert not (run_dir / "metrics.jsonl").exists()
+    assert plot.metrics_path(run_dir) == run_dir / "metrics.jsonl.gz"
+    assert plot.load_run(run_dir) == plot.load_run(src)
+    assert plot.read_metrics(run_dir) == (src / "metrics.jsonl").read_text()
+    first = (run_dir / "metrics.jsonl.gz").read_bytes()
+    experiments.import_runs(src, dest, every=1)
+    assert (run_dir / "metrics.jsonl.gz").read_bytes() == first
+    assert experiments._metrics_text(run_dir) == plot.read_metrics(run_dir)
+    assert plot.metrics_path(tmp_path) is None
+    with pytest.raises(FileNotFoundError, match="no metrics.jsonl"):
+        plot.read_metrics(tmp_path)
 
 
 def test_experiment_overrides_replace_keys_of_the_same_name():
