@@ -189,13 +189,15 @@ def select_variant(sweep_dir: Path, seeds=None) -> dict:
     """The variant of a finished β sweep with the highest mean final return over its seeds
     (only those in `seeds`, when given; ties: the first); its sweep.json record with
     `final_return` added. ValueError if a variant is not finished."""
+    from amf_jax.plot import read_metrics  # here only: jax takes seconds to import
+
     record = json.loads((sweep_dir / "sweep.json").read_text())
     best = None
     for var in record["variants"]:
         if var["status"] != "finished":
             raise ValueError(f"{sweep_dir}: variant {var['index']} is {var['status']}")
         last: dict[int, float] = {}
-        for line in _metrics_text(sweep_dir / var["dir"]).splitlines():
+        for line in read_metrics(sweep_dir / var["dir"]).splitlines():
             row = json.loads(line)
             if row.get("episode_return") is not None and (seeds is None or row["seed"] in seeds):
                 last[row["seed"]] = row["episode_return"]
@@ -399,15 +401,7 @@ def pack(out: Path, tar_path: Path) -> None:
 
 
 IMPORTED = ("config.yaml", "wall.json", "run_info.json", "metrics.jsonl")
-METRICS_GZ = "metrics.jsonl.gz"  # amf_jax.plot.METRICS_GZ: how committed runs store their rows
-
-
-def _metrics_text(run_dir: Path) -> str:
-    """A run's metrics.jsonl text, from the trainer's file or a committed run's .gz (the reader
-    of amf_jax.plot, which this module does not import: jax takes seconds)."""
-    if (run_dir / "metrics.jsonl").is_file():
-        return (run_dir / "metrics.jsonl").read_text()
-    return gzip.decompress((run_dir / METRICS_GZ).read_bytes()).decode()
+METRICS_GZ = "metrics.jsonl.gz"  # amf_jax.plot.METRICS_GZ (not imported: jax takes seconds)
 
 
 SWEEP_FILE = "sweep.json"  # amf_jax.sweep.SWEEP_FILE (not imported: jax takes seconds)

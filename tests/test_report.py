@@ -154,9 +154,9 @@ def test_import_thins_rows_but_keeps_each_seeds_first_and_last(tmp_path, source)
 
 
 def test_an_imported_run_reads_back_as_the_run_it_came_from(tmp_path):
-    """Committed runs are gzipped: plot.load_run and select_variant read them as the trainer's
-    files, a second import of the same rows gives the same bytes (no timestamp), and an
-    earlier uncompressed import is replaced, not kept beside."""
+    """Committed runs are gzipped: plot.read_metrics (so load_run, report.py and select_variant)
+    reads them as the trainer's files, a second import of the same rows gives the same bytes (no
+    timestamp), and an earlier uncompressed import is replaced, not kept beside."""
     from amf_jax import plot
 
     src = _run(tmp_path / "src" / "r", "amf", [10.0, 12.0], 3000)
@@ -172,7 +172,6 @@ def test_an_imported_run_reads_back_as_the_run_it_came_from(tmp_path):
     first = (run_dir / "metrics.jsonl.gz").read_bytes()
     experiments.import_runs(src, dest, every=1)
     assert (run_dir / "metrics.jsonl.gz").read_bytes() == first
-    assert experiments._metrics_text(run_dir) == plot.read_metrics(run_dir)
     assert plot.metrics_path(tmp_path) is None
     with pytest.raises(FileNotFoundError, match="no metrics.jsonl"):
         plot.read_metrics(tmp_path)
