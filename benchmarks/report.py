@@ -500,7 +500,7 @@ CLAIMS = [
         "to large negative values",
         None,
         "not supported",
-        "`halfcheetah_amf` (cpu, 1M): the mean α over ten seeds peaks at ≈ 1.5, dips to −1.4 at "
+        "`halfcheetah_amf` (cpu, 1M): the mean α over ten seeds peaks at ≈ 1.7, dips to −1.4 at "
         "328k, ends at 0.8 ± 4.2; the seeds go different ways (section 3)",
     ),
     *(
