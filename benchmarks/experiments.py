@@ -183,6 +183,25 @@ SENSITIVITY = _beta_sweeps(
     "sens", ("seed=0", "num_seeds=15"), SENSITIVITY_BETAS, ("amf", "surprise")
 )
 SWEEPS.update(SENSITIVITY)
+# The same sweeps one β at a time (15 lanes each), for a machine that cannot run a sweep's 45
+# lanes in one sitting: on the 2-core CPU a Walker2d sweep takes ≈ 2.5 h and AMF's more, and a
+# session's fresh machine has lost the checkpoints of the one before. Part `<sweep>_b<β>` is
+# the sweep with `env.beta=<β>` alone (`OUT/<sweep>_b<β>/0/`); `--import` puts it into
+# `<sweep>/<i>/` (i: the β's place in SENSITIVITY_BETAS, the whole sweep's variant index) and
+# keeps `<sweep>/sweep.json` listing all three β, those not imported yet as "not run", so that
+# `select_variant` chooses only once every β is there. A part's lanes are the whole sweep's up
+# to float rounding (the same seeds, β and program, batched with fewer lanes: amf_jax/sweep.py).
+SENSITIVITY_PARTS = {
+    f"{name}_b{beta:g}": (name, i)
+    for name in SENSITIVITY
+    for i, beta in enumerate(SENSITIVITY_BETAS)
+}
+SWEEPS.update(
+    {
+        part: tuple(_merge(SENSITIVITY[name], (f"env.beta={SENSITIVITY_BETAS[i]:g}",)))
+        for part, (name, i) in SENSITIVITY_PARTS.items()
+    }
+)
 
 
 def select_variant(sweep_dir: Path, seeds=None) -> dict:
@@ -453,14 +472,59 @@ def _run_files(source: Path):
                 yield f"{parts[1]}/{parts[2]}", name, tar.extractfile(member).read().decode()
 
 
+def _part_sweep_record(name: str) -> dict:
+    """The sweep.json of SENSITIVITY sweep `name` before any of its parts is imported: its
+    three β as variants 0-2 of one program, each "not run"."""
+    return {
+        "argv": [o for o in SENSITIVITY[name] if o != "-m"],
+        "swept": ["env.beta"],
+        "programs": [{"keys": {}, "variants": list(range(len(SENSITIVITY_BETAS)))}],
+        "variants": [
+            {
+                "index": i,
+                "dir": str(i),
+                "program": 0,
+                "overrides": {"env.beta": f"{beta:g}"},
+                "values": {"env.beta": beta},
+                "status": "not run",
+            }
+            for i, beta in enumerate(SENSITIVITY_BETAS)
+        ],
+        "parts": {},
+    }
+
+
+def _import_part(run: str, name: str, text: str, dest: Path) -> tuple[str, str, str] | None:
+    """A file of a SENSITIVITY_PARTS run, as (run, name, text) of its whole sweep: the
+    variant's files into `<sweep>/<i>/`, the part's wall.json beside them; its sweep.json is
+    merged into the whole sweep's here (None returned). Other runs' files pass unchanged."""
+    top = run.partition("/")[0]
+    if top not in SENSITIVITY_PARTS:
+        return run, name, text
+    sweep, i = SENSITIVITY_PARTS[top]
+    if name != SWEEP_FILE:
+        return f"{sweep}/{i}", name, text  # `part/0/file`, or the part's own wall.json
+    path = dest / sweep / SWEEP_FILE
+    record = json.loads(path.read_text()) if path.exists() else _part_sweep_record(sweep)
+    (variant,) = json.loads(text)["variants"]
+    record["variants"][i] = {**variant, "index": i, "dir": str(i), "program": 0}
+    record.setdefault("parts", {})[str(i)] = {"name": top, "argv": json.loads(text)["argv"]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=1) + "\n")
+    return None
+
+
 def import_runs(source: Path, dest: Path, every: int) -> list[Path]:
     """Copy runs into `dest` from a tar of `pack` or a directory of run directories (a run
     made on this machine): config.yaml, wall.json, run_info.json, and metrics.jsonl thinned
     by `_thin` and stored gzipped as metrics.jsonl.gz (no timestamp in the header, so the same
     rows give the same bytes); checkpoints, TensorBoard events and logs stay out of the
-    repository."""
+    repository. A part of a β-sensitivity sweep (SENSITIVITY_PARTS) goes into its sweep."""
     done = []
-    for run, name, text in _run_files(source):
+    for file in _run_files(source):
+        if (file := _import_part(*file, dest)) is None:
+            continue
+        run, name, text = file
         run_dir = dest / run
         run_dir.mkdir(parents=True, exist_ok=True)
         if name == "metrics.jsonl":

@@ -219,10 +219,15 @@ def sensitivity_table(env: str, runs: Path) -> str:
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     reported = {}  # (method, "table1" | "chosen") -> (β, the reported seeds' rows)
+    split = []  # sweeps run one β per program (experiments.SENSITIVITY_PARTS)
     for method in ("amf", "surprise"):
         sweep = runs / f"sens_{env}_{method}"
         if not (sweep / "sweep.json").exists():
             continue
+        parts = json.loads((sweep / "sweep.json").read_text()).get("parts", {})
+        if parts:
+            names = ", ".join(f"`{part['name']}`" for part in parts.values())
+            split.append(f"`{sweep.name}` ({names})")
         try:
             chosen = experiments.select_variant(sweep, select)["index"]
         except ValueError:  # not finished: nothing chosen yet
@@ -255,6 +260,11 @@ def sensitivity_table(env: str, runs: Path) -> str:
         select=_seed_range(select),
         report=_seed_range(report),
     )
+    if split:
+        protocol += (
+            " Run one β per program (`experiments.SENSITIVITY_PARTS`, 15 lanes each, the same "
+            "lanes up to float rounding): " + "; ".join(split) + "."
+        )
     return protocol + "\n\n" + "\n".join(lines) + _sensitivity_welch(reported, report)
 
 

@@ -592,6 +592,69 @@ def test_sensitivity_without_runs_and_with_an_unfinished_sweep(tmp_path):
     assert rows[0]["status"] == "stopped"
 
 
+def _sens_part(src: Path, beta: float, last) -> Path:
+    """A finished part `src/sens_hopper_amf_b<β>/` as experiments.py leaves it: the sweep of
+    that β alone, variant 0 with seeds 0-14 ending at `last`."""
+    _sens_sweep(src / "made", "amf", {beta: last})
+    part = src / f"sens_hopper_amf_b{beta:g}"
+    part.mkdir()
+    (src / "made" / "sens_hopper_amf" / "0").rename(part / "0")
+    (part / "0" / "wall.json").unlink(missing_ok=True)
+    variant = {"index": 0, "dir": "0", "program": 0, "overrides": {"env.beta": f"{beta:g}"}}
+    variant.update(values={"env.beta": beta}, status="finished")
+    argv = [o for o in experiments.SWEEPS[part.name] if o != "-m"]
+    (part / "sweep.json").write_text(json.dumps({"argv": argv, "variants": [variant]}))
+    (part / "wall.json").write_text(json.dumps({"wall_s": 100 * beta}))
+    return part
+
+
+def test_sensitivity_parts_import_into_their_sweep_and_choose_once_all_are_in(tmp_path):
+    """A sweep run one β per program (experiments.SENSITIVITY_PARTS) is imported as the whole
+    sweep: variant i is the β at place i of SENSITIVITY_BETAS, the others are listed "not run",
+    and nothing is chosen until all three are in; importing again changes nothing."""
+    parts = experiments.SENSITIVITY_PARTS
+    assert parts["sens_walker2d_amf_b0.02"] == ("sens_walker2d_amf", 1) and len(parts) == 12
+    assert experiments.SWEEPS["sens_walker2d_amf_b0.02"] == tuple(
+        o.replace("0.2,0.02,0.002", "0.02") for o in experiments.SWEEPS["sens_walker2d_amf"]
+    )
+    finals = {0.2: np.arange(15.0), 0.02: np.arange(15.0) + 50, 0.002: np.arange(15.0) + 9}
+    src, dest = tmp_path / "src", tmp_path / "runs"
+    for beta in (0.002, 0.2):
+        _sens_part(src, beta, finals[beta])
+    imported = experiments.import_runs(src, dest, every=1)
+    sweep = dest / "sens_hopper_amf"
+    assert sorted(imported) == [sweep / "0", sweep / "2"]
+    assert sorted(p.name for p in sweep.iterdir()) == ["0", "2", "sweep.json"]
+    assert sorted(p.name for p in (sweep / "2").iterdir()) == [
+        "config.yaml",
+        "metrics.jsonl.gz",
+        "wall.json",
+    ]
+    assert json.loads((sweep / "2" / "wall.json").read_text()) == {"wall_s": 0.2}
+    record = json.loads((sweep / "sweep.json").read_text())
+    assert [v["status"] for v in record["variants"]] == ["finished", "not run", "finished"]
+    assert [v["values"]["env.beta"] for v in record["variants"]] == [0.2, 0.02, 0.002]
+    assert [v["dir"] for v in record["variants"]] == ["0", "1", "2"]
+    assert sorted(record["parts"]) == ["0", "2"]
+    assert record["parts"]["2"]["name"] == "sens_hopper_amf_b0.002"
+    with pytest.raises(ValueError, match="variant 1 is not run"):
+        experiments.select_variant(sweep, experiments.SENSITIVITY_SELECT)
+    table = report.sensitivity_table("hopper", dest)
+    assert [r["β"] for r in _cells(table)] == ["0.2", "0.002"]  # nothing chosen yet
+    assert "`sens_hopper_amf_b0.002`, `sens_hopper_amf_b0.2`" in table
+    # The last part, from a tar: now the β best on seeds 10-14 is chosen, as in one sweep.
+    _sens_part(tmp_path / "src2", 0.02, finals[0.02])
+    experiments.pack(tmp_path / "src2", tmp_path / "p.tar.gz")
+    experiments.import_runs(tmp_path / "p.tar.gz", dest, every=1)
+    assert experiments.select_variant(sweep, experiments.SENSITIVITY_SELECT)["index"] == 1
+    rows = _cells(report.sensitivity_table("hopper", dest))
+    assert [r["β"] for r in rows] == ["0.2", "**0.02 (Table 1)**", "0.002"]
+    assert rows[1]["final return (seeds 0–9)"] == f"{np.mean(finals[0.02][:10]):.0f} ± 3"
+    first = (sweep / "sweep.json").read_bytes()
+    experiments.import_runs(src, dest, every=1)
+    assert (sweep / "sweep.json").read_bytes() == first
+
+
 def test_report_writes_the_sensitivity_sections(tmp_path):
     (tmp_path / "runs").mkdir()
     (tmp_path / "REPORT.md").write_text(

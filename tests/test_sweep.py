@@ -208,6 +208,19 @@ def test_beta_sweeps_of_experiments_are_valid_sweeps(name, tmp_path):
     assert experiments.CHOSEN[name[5:] + "_chosen_beta"] == (name, name[5:])
 
 
+@pytest.mark.parametrize("name", ["sens_walker2d_amf", "sens_hopper_surprise_b0.002"])
+def test_sensitivity_sweeps_and_their_parts_are_valid_sweeps(name, tmp_path):
+    """The β-sensitivity sweep is one program of Table 1's β x {10, 1, 0.1} on seeds 0-14; a
+    part (experiments.SENSITIVITY_PARTS) is the same program with its one β."""
+    experiments, _ = _benchmarks()
+    plan = sweep.plan([*experiments.SWEEPS[name], f"run_dir={tmp_path}"])
+    betas = [c.env.beta for c in plan.configs]
+    whole, i = experiments.SENSITIVITY_PARTS.get(name, (name, None))
+    assert betas == (list(experiments.SENSITIVITY_BETAS) if i is None else [0.002])
+    assert {(c.seed, c.num_seeds, c.total_steps) for c in plan.configs} == {(0, 15, 999424)}
+    assert len(plan.programs) == 1 and whole in experiments.SENSITIVITY
+
+
 def test_selection_picks_the_best_mean_final_return_and_the_table_marks_it(tmp_path):
     experiments, report = _benchmarks()
     finals = {0: (100.0, 300.0), 1: (250.0, 260.0), 2: (400.0, 0.0)}  # means 200, 255, 200
