@@ -12,7 +12,8 @@ still going S seconds after the start (SIGTERM, so it checkpoints its last chunk
 after `--grace` seconds) and keeps what it logged; SIGINT or SIGTERM to this process does the
 same at once and starts no further runs; `--tar FILE` packs the run directories without their
 checkpoints into one file, and `--import TAR_OR_DIR --out benchmarks/results/runs` brings runs
-into the repository (thinned). `--resume` continues each named run that was stopped with a
+into the repository (thinned; a part of a β-sensitivity sweep, `SENSITIVITY_PARTS`, into its
+whole sweep). `--resume` continues each named run that was stopped with a
 checkpoint in `--out` (`python -m amf_jax.train resume=RUN_DIR`, its log appended to), starts
 those with none afresh, and skips those that finished.
 Each run directory gets `wall.json`: the exact command, device, start and end times, wall
@@ -494,24 +495,69 @@ def _part_sweep_record(name: str) -> dict:
     }
 
 
-def _import_part(run: str, name: str, text: str, dest: Path) -> tuple[str, str, str] | None:
-    """A file of a SENSITIVITY_PARTS run, as (run, name, text) of its whole sweep: the
-    variant's files into `<sweep>/<i>/`, the part's wall.json beside them; its sweep.json is
-    merged into the whole sweep's here (None returned). Other runs' files pass unchanged."""
-    top = run.partition("/")[0]
-    if top not in SENSITIVITY_PARTS:
-        return run, name, text
-    sweep, i = SENSITIVITY_PARTS[top]
-    if name != SWEEP_FILE:
-        return f"{sweep}/{i}", name, text  # `part/0/file`, or the part's own wall.json
-    path = dest / sweep / SWEEP_FILE
-    record = json.loads(path.read_text()) if path.exists() else _part_sweep_record(sweep)
-    (variant,) = json.loads(text)["variants"]
-    record["variants"][i] = {**variant, "index": i, "dir": str(i), "program": 0}
-    record.setdefault("parts", {})[str(i)] = {"name": top, "argv": json.loads(text)["argv"]}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=1) + "\n")
-    return None
+_VARIANT_KEYS = ("index", "dir", "program", "overrides", "values")  # a variant's place and β
+
+
+def _merge_part(record: dict, part: str, text: str) -> dict:
+    """`record` (the whole sweep's sweep.json) with part `part`'s one variant in its β's place
+    (its status and the other keys a run writes; the place and β from the whole sweep's
+    template: a one-β program has no swept axis, so its own record names no β). ValueError for
+    a part that is not the one-β program its name says, or a `record` of a whole sweep."""
+    sweep, i = SENSITIVITY_PARTS[part]
+    got = json.loads(text)
+    betas = [a.partition("=")[2] for a in got.get("argv", []) if a.startswith("env.beta=")]
+    if len(got.get("variants", [])) != 1 or betas[-1:] != [f"{SENSITIVITY_BETAS[i]:g}"]:
+        raise ValueError(f"{part}: not the one-β sweep env.beta={SENSITIVITY_BETAS[i]:g}")
+    if "parts" not in record:
+        raise ValueError(f"{sweep} was imported as one whole sweep; import its parts elsewhere")
+    template = _part_sweep_record(sweep)["variants"][i]
+    record["variants"][i] = {**got["variants"][0], **{k: template[k] for k in _VARIANT_KEYS}}
+    parts = {**record["parts"], str(i): {"name": part, "argv": got["argv"]}}
+    record["parts"] = dict(sorted(parts.items(), key=lambda item: int(item[0])))
+    return record
+
+
+def _route_parts(files: list, dest: Path) -> list:
+    """The files to import with those of SENSITIVITY_PARTS runs moved into their whole sweep:
+    a part's variant files into `<sweep>/<i>/`, its wall.json beside them, its sweep.json
+    merged into `<sweep>/sweep.json` (the one in `dest`, else a fresh `_part_sweep_record`).
+    Every check comes first (ValueError: a malformed part, parts and a whole sweep of one
+    name), so nothing is written for a bad import."""
+    records: dict[str, dict] = {}
+
+    def record(sweep: str) -> dict:
+        if sweep not in records:
+            path = dest / sweep / SWEEP_FILE
+            records[sweep] = (
+                json.loads(path.read_text()) if path.exists() else _part_sweep_record(sweep)
+            )
+        return records[sweep]
+
+    whole = {run for run, name, _ in files if name == SWEEP_FILE and run in SENSITIVITY}
+    for run, name, text in files:
+        if name == SWEEP_FILE and run in SENSITIVITY_PARTS:
+            sweep = SENSITIVITY_PARTS[run][0]
+            if sweep in whole:
+                raise ValueError(f"{sweep} and its part {run} in one import; import one of them")
+            _merge_part(record(sweep), run, text)
+    parted = {run.partition("/")[0] for run, _, _ in files} & set(SENSITIVITY_PARTS)
+    if missing := sorted(parted - {run for run, name, _ in files if name == SWEEP_FILE}):
+        raise ValueError(f"{missing[0]}: a part without its {SWEEP_FILE}")
+    for sweep in whole:  # a whole sweep over one made of parts
+        path = dest / sweep / SWEEP_FILE
+        if path.exists() and "parts" in json.loads(path.read_text()):
+            raise ValueError(f"{sweep} in {dest} was made of parts; import the whole one elsewhere")
+    routed = []
+    for run, name, text in files:
+        top = run.partition("/")[0]
+        if top not in SENSITIVITY_PARTS:
+            routed.append((run, name, text))
+        elif name != SWEEP_FILE:  # `part/0/file`, or the part's own wall.json
+            routed.append((f"{SENSITIVITY_PARTS[top][0]}/{SENSITIVITY_PARTS[top][1]}", name, text))
+    routed += [
+        (sweep, SWEEP_FILE, json.dumps(rec, indent=1) + "\n") for sweep, rec in records.items()
+    ]
+    return routed
 
 
 def import_runs(source: Path, dest: Path, every: int) -> list[Path]:
@@ -519,12 +565,10 @@ def import_runs(source: Path, dest: Path, every: int) -> list[Path]:
     made on this machine): config.yaml, wall.json, run_info.json, and metrics.jsonl thinned
     by `_thin` and stored gzipped as metrics.jsonl.gz (no timestamp in the header, so the same
     rows give the same bytes); checkpoints, TensorBoard events and logs stay out of the
-    repository. A part of a β-sensitivity sweep (SENSITIVITY_PARTS) goes into its sweep."""
+    repository. A part of a β-sensitivity sweep (SENSITIVITY_PARTS) goes into its whole sweep
+    (`_route_parts`; ValueError, nothing written, for a bad one)."""
     done = []
-    for file in _run_files(source):
-        if (file := _import_part(*file, dest)) is None:
-            continue
-        run, name, text = file
+    for run, name, text in _route_parts(list(_run_files(source)), dest):
         run_dir = dest / run
         run_dir.mkdir(parents=True, exist_ok=True)
         if name == "metrics.jsonl":
@@ -574,7 +618,11 @@ def main(argv=None) -> int:
         if not source.exists():
             print(f"experiments: --import {source}: no such path", file=sys.stderr)
             return 2
-        imported = import_runs(source, Path(args.out), args.thin)
+        try:
+            imported = import_runs(source, Path(args.out), args.thin)
+        except ValueError as err:
+            print(f"experiments: --import {source}: {err}", file=sys.stderr)
+            return 2
         for run_dir in imported:
             print(run_dir)
         if not imported:
@@ -587,9 +635,9 @@ def main(argv=None) -> int:
         return 0
     if args.list:
         for name, overrides in {**EXPERIMENTS, **SWEEPS}.items():
-            print(f"{name:24s} {' '.join(overrides)}")
+            print(f"{name:30s} {' '.join(overrides)}")
         for name, (sweep, base) in CHOSEN.items():
-            print(f"{name:24s} {base}'s overrides with the env.beta that {sweep} selects")
+            print(f"{name:30s} {base}'s overrides with the env.beta that {sweep} selects")
         return 0
     known = {**EXPERIMENTS, **SWEEPS, **CHOSEN}
     unknown = [n for n in args.names if n not in known]

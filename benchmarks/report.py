@@ -22,9 +22,10 @@ on seeds 0-9 (`experiments.CHOSEN`) follow in a table of their own, as the other
 
 β sensitivity (issue 22 point 5): `<!-- table:sens_<env> -->` gets, for each sweep
 `sens_<env>_<method>` (`experiments.SENSITIVITY`: Table 1's β × {10, 1, 0.1} on seeds 0-14 in
-one program), one row per β: its score on the selection seeds 10-14, the chosen β in bold, and
-its final return and behaviour on the reported seeds 0-9 only; then Welch's test of AMF against
-Surprise on seeds 0-9, at Table 1's β and at each one's chosen β.
+one program, or one program per β, `experiments.SENSITIVITY_PARTS`), one row per β run: its
+score on the selection seeds 10-14, the chosen β in bold, and its final return and behaviour on
+the reported seeds 0-9 only; then Welch's test of AMF against Surprise on seeds 0-9, at Table
+1's β and at each one's chosen β.
 """
 
 import argparse
@@ -203,7 +204,7 @@ def sensitivity_table(env: str, runs: Path) -> str:
     sweep present under `runs`, scored on the selection seeds and reported on the others
     (`experiments.SENSITIVITY_SELECT`, `SENSITIVITY_REPORT`), the chosen β in bold; then Welch
     comparisons on the reported seeds, AMF − Surprise at Table 1's β and at each one's chosen
-    β. A sweep not finished has no chosen β."""
+    β. A sweep not finished (or made of parts, not all of them in) has no chosen β."""
     select, report = experiments.SENSITIVITY_SELECT, experiments.SENSITIVITY_REPORT
     header = [
         "method",
@@ -224,15 +225,15 @@ def sensitivity_table(env: str, runs: Path) -> str:
         sweep = runs / f"sens_{env}_{method}"
         if not (sweep / "sweep.json").exists():
             continue
-        parts = json.loads((sweep / "sweep.json").read_text()).get("parts", {})
-        if parts:
-            names = ", ".join(f"`{part['name']}`" for part in parts.values())
+        record = json.loads((sweep / "sweep.json").read_text())
+        if record.get("parts"):
+            names = ", ".join(f"`{part['name']}`" for part in record["parts"].values())
             split.append(f"`{sweep.name}` ({names})")
         try:
             chosen = experiments.select_variant(sweep, select)["index"]
         except ValueError:  # not finished: nothing chosen yet
             chosen = None
-        for var in json.loads((sweep / "sweep.json").read_text())["variants"]:
+        for var in record["variants"]:
             if not plot_lib.metrics_path(sweep / var["dir"]):
                 continue
             config, rows_by_seed = plot_lib.load_run(sweep / var["dir"])
@@ -262,8 +263,8 @@ def sensitivity_table(env: str, runs: Path) -> str:
     )
     if split:
         protocol += (
-            " Run one β per program (`experiments.SENSITIVITY_PARTS`, 15 lanes each, the same "
-            "lanes up to float rounding): " + "; ".join(split) + "."
+            " Run instead one β per program (`experiments.SENSITIVITY_PARTS`, 15 lanes each, the "
+            "same lanes up to float rounding): " + "; ".join(split) + "."
         )
     return protocol + "\n\n" + "\n".join(lines) + _sensitivity_welch(reported, report)
 

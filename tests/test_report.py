@@ -592,18 +592,21 @@ def test_sensitivity_without_runs_and_with_an_unfinished_sweep(tmp_path):
     assert rows[0]["status"] == "stopped"
 
 
-def _sens_part(src: Path, beta: float, last) -> Path:
-    """A finished part `src/sens_hopper_amf_b<β>/` as experiments.py leaves it: the sweep of
-    that β alone, variant 0 with seeds 0-14 ending at `last`."""
-    _sens_sweep(src / "made", "amf", {beta: last})
+def _sens_part(src: Path, beta: float, last, status="finished") -> Path:
+    """A part `src/sens_hopper_amf_b<β>/` as experiments.py leaves it: the sweep.json that
+    amf_jax.sweep writes for that one-β program (no swept axis, so no β in its variant), its
+    wall.json, and variant 0 with seeds 0-14 ending at `last`."""
+    from amf_jax import sweep
+
     part = src / f"sens_hopper_amf_b{beta:g}"
-    part.mkdir()
+    argv = [*experiments.SWEEPS[part.name], f"run_dir={part}"]
+    plan = sweep.plan(argv)
+    assert [c.env.beta for c in plan.configs] == [beta] and plan.variants[0]["values"] == {}
+    plan.variants[0]["status"] = status
+    _sens_sweep(src / "made", "amf", {beta: last})
+    part.mkdir(parents=True)
     (src / "made" / "sens_hopper_amf" / "0").rename(part / "0")
-    (part / "0" / "wall.json").unlink(missing_ok=True)
-    variant = {"index": 0, "dir": "0", "program": 0, "overrides": {"env.beta": f"{beta:g}"}}
-    variant.update(values={"env.beta": beta}, status="finished")
-    argv = [o for o in experiments.SWEEPS[part.name] if o != "-m"]
-    (part / "sweep.json").write_text(json.dumps({"argv": argv, "variants": [variant]}))
+    sweep._write_sweep(part, argv, plan)
     (part / "wall.json").write_text(json.dumps({"wall_s": 100 * beta}))
     return part
 
@@ -633,15 +636,15 @@ def test_sensitivity_parts_import_into_their_sweep_and_choose_once_all_are_in(tm
     assert json.loads((sweep / "2" / "wall.json").read_text()) == {"wall_s": 0.2}
     record = json.loads((sweep / "sweep.json").read_text())
     assert [v["status"] for v in record["variants"]] == ["finished", "not run", "finished"]
-    assert [v["values"]["env.beta"] for v in record["variants"]] == [0.2, 0.02, 0.002]
+    assert [v["values"] for v in record["variants"]] == [{"env.beta": b} for b in finals]
     assert [v["dir"] for v in record["variants"]] == ["0", "1", "2"]
-    assert sorted(record["parts"]) == ["0", "2"]
+    assert list(record["parts"]) == ["0", "2"]  # by β, whatever the order of import
     assert record["parts"]["2"]["name"] == "sens_hopper_amf_b0.002"
     with pytest.raises(ValueError, match="variant 1 is not run"):
         experiments.select_variant(sweep, experiments.SENSITIVITY_SELECT)
     table = report.sensitivity_table("hopper", dest)
     assert [r["β"] for r in _cells(table)] == ["0.2", "0.002"]  # nothing chosen yet
-    assert "`sens_hopper_amf_b0.002`, `sens_hopper_amf_b0.2`" in table
+    assert "`sens_hopper_amf_b0.2`, `sens_hopper_amf_b0.002`" in table
     # The last part, from a tar: now the β best on seeds 10-14 is chosen, as in one sweep.
     _sens_part(tmp_path / "src2", 0.02, finals[0.02])
     experiments.pack(tmp_path / "src2", tmp_path / "p.tar.gz")
@@ -653,6 +656,46 @@ def test_sensitivity_parts_import_into_their_sweep_and_choose_once_all_are_in(tm
     first = (sweep / "sweep.json").read_bytes()
     experiments.import_runs(src, dest, every=1)
     assert (sweep / "sweep.json").read_bytes() == first
+
+
+def test_a_bad_sensitivity_part_import_writes_nothing(tmp_path, capsys):
+    """A part that is not its name's one-β program, a part without its sweep.json, and parts
+    mixed with a whole sweep of the same name: one line, exit 2, nothing written."""
+    last = np.arange(15.0)
+    out = tmp_path / "runs"
+    bad = _sens_part(tmp_path / "a", 0.2, last)
+    record = json.loads((bad / "sweep.json").read_text())
+    record["argv"] = [a.replace("env.beta=0.2", "env.beta=0.5") for a in record["argv"]]
+    (bad / "sweep.json").write_text(json.dumps(record))
+    (tmp_path / "b").mkdir()
+    (_sens_part(tmp_path / "b", 0.02, last) / "sweep.json").unlink()
+    _sens_part(tmp_path / "c", 0.2, last)
+    _sens_sweep(tmp_path / "c", "amf", {0.2: last})
+    (tmp_path / "c" / "sens_hopper_amf" / "wall.json").write_text("{}")
+    for src, message in (
+        ("a", "sens_hopper_amf_b0.2: not the one-β sweep env.beta=0.2"),
+        ("b", "sens_hopper_amf_b0.02: a part without its sweep.json"),
+        ("c", "sens_hopper_amf and its part sens_hopper_amf_b0.2 in one import"),
+    ):
+        capsys.readouterr()
+        assert experiments.main(["--import", str(tmp_path / src), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err, err
+        assert not out.exists()
+    # A whole sweep imported over one made of parts, and a part over a whole sweep.
+    _sens_part(tmp_path / "d", 0.02, last)
+    experiments.import_runs(tmp_path / "d", out, every=1)
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    (tmp_path / "c" / "sens_hopper_amf_b0.2").rename(tmp_path / "e")
+    with pytest.raises(ValueError, match="was made of parts"):
+        experiments.import_runs(tmp_path / "c", out, every=1)
+    whole = tmp_path / "w"
+    _sens_sweep(whole, "amf", {0.2: last})
+    (whole / "sens_hopper_amf" / "wall.json").write_text("{}")
+    experiments.import_runs(whole, tmp_path / "out2", every=1)
+    with pytest.raises(ValueError, match="imported as one whole sweep"):
+        experiments.import_runs(tmp_path / "d", tmp_path / "out2", every=1)
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
 
 
 def test_report_writes_the_sensitivity_sections(tmp_path):
