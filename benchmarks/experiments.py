@@ -498,11 +498,12 @@ def _part_sweep_record(name: str) -> dict:
 _VARIANT_KEYS = ("index", "dir", "program", "overrides", "values")  # a variant's place and β
 
 
-def _merge_part(record: dict, part: str, text: str) -> dict:
-    """`record` (the whole sweep's sweep.json) with part `part`'s one variant in its β's place
-    (its status and the other keys a run writes; the place and β from the whole sweep's
-    template: a one-β program has no swept axis, so its own record names no β). ValueError for
-    a part that is not the one-β program its name says, or a `record` of a whole sweep."""
+def _merge_part(record: dict, part: str, text: str) -> None:
+    """Put part `part`'s one variant into `record` (the whole sweep's sweep.json, in place) at
+    its β's place (its status and the other keys a run writes; the place and β from the whole
+    sweep's template: a one-β program has no swept axis, so its own record names no β).
+    ValueError for a part that is not the one-β program its name says, or a `record` of a whole
+    sweep."""
     sweep, i = SENSITIVITY_PARTS[part]
     got = json.loads(text)
     betas = [a.partition("=")[2] for a in got.get("argv", []) if a.startswith("env.beta=")]
@@ -514,7 +515,6 @@ def _merge_part(record: dict, part: str, text: str) -> dict:
     record["variants"][i] = {**got["variants"][0], **{k: template[k] for k in _VARIANT_KEYS}}
     parts = {**record["parts"], str(i): {"name": part, "argv": got["argv"]}}
     record["parts"] = dict(sorted(parts.items(), key=lambda item: int(item[0])))
-    return record
 
 
 def _route_parts(files: list, dest: Path) -> list:
@@ -553,7 +553,8 @@ def _route_parts(files: list, dest: Path) -> list:
         if top not in SENSITIVITY_PARTS:
             routed.append((run, name, text))
         elif name != SWEEP_FILE:  # `part/0/file`, or the part's own wall.json
-            routed.append((f"{SENSITIVITY_PARTS[top][0]}/{SENSITIVITY_PARTS[top][1]}", name, text))
+            sweep, i = SENSITIVITY_PARTS[top]
+            routed.append((f"{sweep}/{i}", name, text))
     routed += [
         (sweep, SWEEP_FILE, json.dumps(rec, indent=1) + "\n") for sweep, rec in records.items()
     ]
