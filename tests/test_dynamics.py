@@ -251,20 +251,28 @@ def test_step_context_matches_numpy():
 
 def test_update_single_step_is_simultaneous_from_the_start_point():
     # One epoch of one minibatch: every model steps from the same start, q takes one EM step.
-    cfg = dataclasses.replace(STEP_CFG, batch_size=32, minibatch_size=32, epochs=1)
-    params, x, y, _ = _one_model_problem(cfg, seed=12)
-    q = jnp.array([0.7, 0.3])
-    new, q_new, metrics = update_jit(params, q, x, y, jax.random.PRNGKey(0), cfg=cfg)
-    ctx = context_jit(params, q, x, y)  # the objective is a mean: order-free
-    np.testing.assert_allclose(q_new, ctx.q_new, rtol=1e-5)
-    for i in range(2):
-        ref, _ = step_jit(
-            dynamics.member(params, i), x[i], y[i], ctx.log_q[i], ctx.log_others[i], cfg=cfg
-        )
-        np.testing.assert_allclose(
-            ravel_pytree(dynamics.member(new, i))[0], ravel_pytree(ref)[0], rtol=1e-4, atol=1e-6
-        )
-    np.testing.assert_allclose(metrics["model/q"], q_new)
+    # In float64: in float32 the conjugate-gradient step of the vmapped update and of the lone
+    # step round apart by up to 3e-4 of the step (the XLA:CPU of 2026-12-17's CI), as far as a
+    # sequential update would be; in float64 they agree to 1e-13 and the sequential one is 5e-5 off.
+    with jax.enable_x64(True):
+        cfg = dataclasses.replace(STEP_CFG, batch_size=32, minibatch_size=32, epochs=1)
+        params, x, y, _ = _one_model_problem(cfg, seed=12)
+        q = jnp.array([0.7, 0.3])
+        new, q_new, metrics = update_jit(params, q, x, y, jax.random.PRNGKey(0), cfg=cfg)
+        assert ravel_pytree(new)[0].dtype == jnp.float64
+        ctx = context_jit(params, q, x, y)  # the objective is a mean: order-free
+        np.testing.assert_allclose(q_new, ctx.q_new, rtol=1e-10)
+        for i in range(2):
+            ref, _ = step_jit(
+                dynamics.member(params, i), x[i], y[i], ctx.log_q[i], ctx.log_others[i], cfg=cfg
+            )
+            np.testing.assert_allclose(
+                ravel_pytree(dynamics.member(new, i))[0],
+                ravel_pytree(ref)[0],
+                rtol=1e-9,
+                atol=1e-11,
+            )
+        np.testing.assert_allclose(metrics["model/q"], q_new, rtol=1e-6)
 
 
 def test_update_raises_likelihood_over_phases_and_keeps_q_on_simplex():
