@@ -88,6 +88,7 @@ def test_q_stays_interior_on_hopper_warmup_data_with_the_phase_schedule():
     ]
     base = trainer_lib.make_trainer(train_mod.load_config(over))
     state = jax.jit(base.init)(jax.random.PRNGKey(0))
+    fresh = state.intrinsic  # the schedule changes no initial value (models, q)
     rollout = jax.jit(base.phases.rollout)
     for key in jax.random.split(jax.random.PRNGKey(1), 2):
         state, traj = rollout(state, key)
@@ -98,7 +99,7 @@ def test_q_stays_interior_on_hopper_warmup_data_with_the_phase_schedule():
     for schedule in ("phase", "step"):
         cfg = train_mod.load_config([*over, f"method.model.schedule={schedule}"])
         trainer = trainer_lib.make_trainer(cfg)
-        s = state._replace(intrinsic=trainer.init(jax.random.PRNGKey(0)).intrinsic)
+        s = state._replace(intrinsic=fresh)
         model = jax.jit(trainer.phases.model)
         mins = []
         for key in jax.random.split(jax.random.PRNGKey(5), 2):
