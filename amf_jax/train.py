@@ -239,6 +239,10 @@ def make_chunk_program(trainer: trainer_lib.Trainer, max_length: int):
             warm = s.iteration[0] < cfg.warmup_batches
             return jax.vmap(lambda x: trainer.iteration(x, warm))(s)
 
+    # Jitted (inlined into the program by XLA) so that the eval_shape below and the loop body
+    # share one trace of the iteration: tracing it twice cost half of a cached start (10 s).
+    step = jax.jit(step)
+
     def program(state, n):
         shapes = jax.eval_shape(step, state)[1]
         rows = jax.tree.map(lambda x: jnp.zeros((max_length, *x.shape), x.dtype), shapes)

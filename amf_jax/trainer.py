@@ -493,8 +493,10 @@ def iteration(
     state = state._replace(key=key)
     if warm is None:
         warm = state.iteration < cfg.warmup_batches
-    model = functools.partial(model_phase, spec)
-    learn = functools.partial(learn_phase, spec)
+    # Jitted (inlined by XLA) so that each phase is traced once, for its branch and for the
+    # shapes of its skipped branch's zero metrics, not twice.
+    model = jax.jit(functools.partial(model_phase, spec))
+    learn = jax.jit(functools.partial(learn_phase, spec))
     skip_model = functools.partial(_skipped, model)
     state, model_metrics = jax.lax.cond(warm, skip_model, model, state, key_model)
     state, traj = rollout_phase(spec, state, key_roll)
