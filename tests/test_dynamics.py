@@ -272,7 +272,7 @@ def test_update_single_step_is_simultaneous_from_the_start_point():
                 rtol=1e-9,
                 atol=1e-11,
             )
-        np.testing.assert_allclose(metrics["model/q"], q_new, rtol=1e-6)
+        np.testing.assert_allclose(metrics["model/q"], q_new)
 
 
 def test_update_raises_likelihood_over_phases_and_keeps_q_on_simplex():
