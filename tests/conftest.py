@@ -1,6 +1,8 @@
 """Shared test setup: a persistent compilation cache outside the repo (AMF_JAX_TEST_CACHE),
-and the tiny AMF run that several test files check."""
+XLA's optimisations off in the files marked `compile_bound`, and the tiny AMF run that several
+test files check."""
 
+import contextlib
 import os
 
 import jax
@@ -11,6 +13,49 @@ os.makedirs(_CACHE, exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+_FLAG, _VAR = "jax_disable_most_optimizations", "JAX_DISABLE_MOST_OPTIMIZATIONS"
+_USER_COMPILE_SETTING = (jax.config.read(_FLAG), os.environ.get(_VAR))
+
+
+@pytest.fixture(scope="session")
+def user_compile_setting():
+    """(the optimisation flag, its environment variable) as the suite found them."""
+    return _USER_COMPILE_SETTING
+
+
+@contextlib.contextmanager
+def fast_compile():
+    """XLA's optimisation passes off (`jax_disable_most_optimizations`) for what compiles
+    inside, and for the subprocesses started meanwhile (JAX_DISABLE_MOST_OPTIMIZATIONS).
+
+    For tests that compile much and run little: on this 2-core CPU a smoke AMF iteration then
+    compiles in about 60 % of the time, but runs ≈ 28 times slower (0.6 → 17 s for 8
+    iterations), so tests that run whole CLI runs stay optimised. The semantics are XLA's
+    either way; sides that a test compares must compile under the same setting."""
+    old, old_var = jax.config.read(_FLAG), os.environ.get(_VAR)
+    jax.config.update(_FLAG, True)
+    os.environ[_VAR] = "1"
+    try:
+        yield
+    finally:
+        jax.config.update(_FLAG, old)
+        if old_var is None:
+            os.environ.pop(_VAR, None)
+        else:
+            os.environ[_VAR] = old_var
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compile_bound_module(request):
+    """A test file with `pytest.mark.compile_bound` in its `pytestmark` runs under
+    `fast_compile` (its module-scoped fixtures included: autouse fixtures come first)."""
+    if request.node.get_closest_marker("compile_bound") is None:
+        yield
+    else:
+        with fast_compile():
+            yield
 
 
 def pytest_collection_modifyitems(items):
@@ -45,10 +90,11 @@ def tiny_amf_run():
 
     trainer = trainer_lib.make_trainer(_tiny_amf_config())
     step = jax.jit(trainer.iteration)
-    states = [jax.jit(trainer.init)(jax.random.PRNGKey(0))]
-    metrics = []
-    for _ in range(3):
-        s, m = step(states[-1])
-        states.append(s)
-        metrics.append(jax.device_get(m))
+    with fast_compile():  # both users are compile-bound files (test_parallel's other side too)
+        states = [jax.jit(trainer.init)(jax.random.PRNGKey(0))]
+        metrics = []
+        for _ in range(3):
+            s, m = step(states[-1])
+            states.append(s)
+            metrics.append(jax.device_get(m))
     return trainer, states, metrics, step

@@ -4,10 +4,12 @@ own config, a damaged run config and out-of-memory: one line and exit 2, never a
 No physics is compiled here: every error is found before the trainer is built.
 """
 
+import os
 import shutil
 import subprocess
 import sys
 
+import jax
 import pytest
 import yaml
 
@@ -26,6 +28,12 @@ def _one_line(err: str) -> str:
     assert len(lines) == 1, err
     assert "Traceback" not in err
     return lines[0]
+
+
+def test_files_not_marked_compile_bound_keep_the_users_compile_setting(user_compile_setting):
+    # conftest.fast_compile is restored after each compile_bound file (this one is not).
+    flag = jax.config.read("jax_disable_most_optimizations")
+    assert (flag, os.environ.get("JAX_DISABLE_MOST_OPTIMIZATIONS")) == user_compile_setting
 
 
 @pytest.mark.parametrize("flag", ["--help", "-h"])

@@ -11,6 +11,8 @@ import pytest
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "quickstart.py"
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 
 @pytest.mark.slow
 def test_quickstart_trains_takes_the_meta_gradient_and_plots_alpha(tmp_path):

@@ -12,6 +12,8 @@ from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 from amf_jax.intrinsic import common, disagreement, hashing, icm, module
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 METHODS = [
     "ppo",
     "surprise",
@@ -40,6 +42,11 @@ TINY = [
     "method.model.epochs=1",
     "method.hash_buckets=4096",
 ]
+
+
+def test_this_file_compiles_unoptimised():
+    # conftest's `compile_bound` fixture is in force here (and is restored after the file).
+    assert jax.config.read("jax_disable_most_optimizations")
 
 
 def _cfg(method, *extra):

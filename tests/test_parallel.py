@@ -14,7 +14,7 @@ import textwrap
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.compile_bound]
 
 SCRIPT = textwrap.dedent(
     """

@@ -19,6 +19,8 @@ from amf_jax import config as config_lib
 from amf_jax import train as train_lib
 from amf_jax import trainer as trainer_lib
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 LRS = ("0.0003", "0.003")
 SWEEP = ["-m", f"ppo.policy_lr={','.join(LRS)}", "num_seeds=2", "method=ppo", "preset=smoke"]
 SMALL = ["total_steps=512", "progress=off"]  # 2 warm-up + 4 training iterations, chunks of 2

@@ -10,7 +10,7 @@ import pytest
 from amf_jax import dynamics, meta
 from amf_jax import trainer as trainer_lib
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.compile_bound]
 
 
 def test_warmup_fills_the_buffer_without_counting_steps(tiny_amf_run):

@@ -14,6 +14,8 @@ import pytest
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 
 def _snippet() -> str:
     """The README's `From Python` code block."""
