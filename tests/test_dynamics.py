@@ -11,6 +11,8 @@ from scipy import integrate, stats
 
 from amf_jax import dynamics
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 I_SIZE, O_SIZE = 3, 2
 CFG = dynamics.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
 STEP_CFG = dataclasses.replace(CFG, schedule="step")

@@ -15,6 +15,8 @@ from brax import envs as brax_envs
 
 from amf_jax import envs
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 NUM_ENVS = 4
 HALF = 75  # steps before and after the reset-pool refresh
 EPISODE_LENGTH = 60

@@ -14,6 +14,7 @@ import jax
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile (its subprocesses too)
 
 
 @pytest.fixture(scope="module")
