@@ -473,8 +473,10 @@ def _write_config(cfg) -> None:
 def _start(lanes: Lanes, cfgs: list) -> tuple[object, int, list]:
     """The lanes' first state: init, or the variants' checkpoints stacked on the variant axis
     (all at one iteration). -> (host state, iteration, purge steps)."""
-    single = jax.vmap(lanes.trainer.init) if cfgs[0].num_seeds > 1 else lanes.trainer.init
-    like = jax.eval_shape(single, jnp.asarray(lanes.keys[0]))
+    like = None  # the state to restore into: traced only to resume (a fresh start traces init_with)
+    if cfgs[0].resume:
+        single = jax.vmap(lanes.trainer.init) if cfgs[0].num_seeds > 1 else lanes.trainer.init
+        like = jax.eval_shape(single, jnp.asarray(lanes.keys[0]))
     opened = [_open(cfg, like) for cfg in cfgs]
     if not cfgs[0].resume:
         host = jax.jit(lanes.init_with)(lanes.values, lanes.keys)
