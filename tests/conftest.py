@@ -34,17 +34,14 @@ def fast_compile():
     compiles in about 60 % of the time, but runs ≈ 28 times slower (0.6 → 17 s for 8
     iterations), so tests that run whole CLI runs stay optimised. The semantics are XLA's
     either way; sides that a test compares must compile under the same setting."""
-    old, old_var = jax.config.read(_FLAG), os.environ.get(_VAR)
+    old = jax.config.read(_FLAG)
     jax.config.update(_FLAG, True)
-    os.environ[_VAR] = "1"
     try:
-        yield
+        with pytest.MonkeyPatch.context() as patch:  # restores the variable as it was
+            patch.setenv(_VAR, "1")
+            yield
     finally:
         jax.config.update(_FLAG, old)
-        if old_var is None:
-            os.environ.pop(_VAR, None)
-        else:
-            os.environ[_VAR] = old_var
 
 
 @pytest.fixture(scope="module", autouse=True)
