@@ -270,9 +270,27 @@ def sensitivity_table(env: str, runs: Path) -> str:
 
 
 def _sensitivity_welch(reported: dict, seeds) -> str:
-    """Welch's test of AMF − Surprise on the reported seeds, at Table 1's β and at each
-    method's chosen β, at the env steps both reached; "" where neither pair is there."""
+    """Welch's tests on the reported seeds, at the env steps both sides reached: each method's
+    chosen β − Table 1's β, then AMF − Surprise at Table 1's β and at each method's chosen β;
+    "" where no pair is there."""
+
+    def line(label: str, a: dict, b: dict) -> str:
+        common = min(reached(a), reached(b))
+        diff, low, high, p = welch(returns_at(a, common), returns_at(b, common))
+        return (
+            f"- {label} (seeds {_seed_range(seeds)}, at {common:,} env steps, Welch): "
+            f"{diff:+.0f} [{low:+.0f}, {high:+.0f}] (95 % CI), p = {p:.2g}"
+        )
+
     out = []
+    for method, name in (("amf", "AMF"), ("surprise", "Surprise")):
+        if (method, "chosen") not in reported or (method, "table1") not in reported:
+            continue
+        (beta, chosen), (_, table1) = reported[method, "chosen"], reported[method, "table1"]
+        if beta == TABLE1_BETA:
+            out.append(f"- {name}: the chosen β is Table 1's {TABLE1_BETA:g}")
+        else:
+            out.append(line(f"{name}, chosen β = {beta:g} − Table 1's β", chosen, table1))
     for which in ("table1", "chosen"):
         (beta_a, amf), (beta_s, surprise) = (
             reported.get((m, which), (None, {})) for m in ("amf", "surprise")
@@ -282,12 +300,7 @@ def _sensitivity_welch(reported: dict, seeds) -> str:
         label = f"at Table 1's β = {TABLE1_BETA:g}"
         if which == "chosen":
             label = f"each at its chosen β ({beta_a:g}, {beta_s:g})"
-        common = min(reached(amf), reached(surprise))
-        diff, low, high, p = welch(returns_at(amf, common), returns_at(surprise, common))
-        out.append(
-            f"- AMF − Surprise, {label} (seeds {_seed_range(seeds)}, at {common:,} env steps, "
-            f"Welch): {diff:+.0f} [{low:+.0f}, {high:+.0f}] (95 % CI), p = {p:.2g}"
-        )
+        out.append(line(f"AMF − Surprise, {label}", amf, surprise))
     return "\n\n" + "\n".join(out) if out else ""
 
 

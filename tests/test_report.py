@@ -570,9 +570,13 @@ def test_sensitivity_chooses_on_seeds_10_to_14_and_reports_seeds_0_to_9(tmp_path
         assert row["final return (seeds 0–9)"] == f"{reported.mean():.0f} ± {reported.std():.0f}"
         assert row["forward velocity"] == "4.50 ± 2.87"  # seeds 0-9's 0..9, not 0..14's
         assert row["env steps"] == "2,000" and row["status"] == "finished"
-    welch_lines = [line for line in table.splitlines() if line.startswith("- AMF − Surprise")]
-    pairs = [(amf[0.02], surprise[0.02]), (amf[0.2], surprise[0.02])]  # Table 1's; chosen
-    assert len(welch_lines) == 2 and "(0.2, 0.02)" in welch_lines[1]
+    bullets = [line for line in table.splitlines() if line.startswith("- ")]
+    welch_lines = [bullets[0], *bullets[2:]]
+    assert bullets[0].startswith("- AMF, chosen β = 0.2 − Table 1's β (seeds 0–9")
+    assert bullets[1] == "- Surprise: the chosen β is Table 1's 0.02"
+    # AMF chosen − AMF Table 1's; AMF − Surprise at Table 1's β; each at its chosen β
+    pairs = [(amf[0.2], amf[0.02]), (amf[0.02], surprise[0.02]), (amf[0.2], surprise[0.02])]
+    assert len(bullets) == 4 and "(0.2, 0.02)" in welch_lines[2]
     for line, (a, b) in zip(welch_lines, pairs, strict=True):
         ref = stats.ttest_ind(a[:10], b[:10], equal_var=False)
         ci = ref.confidence_interval(0.95)
