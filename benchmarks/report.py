@@ -24,8 +24,8 @@ on seeds 0-9 (`experiments.CHOSEN`) follow in a table of their own, as the other
 `sens_<env>_<method>` (`experiments.SENSITIVITY`: Table 1's β × {10, 1, 0.1} on seeds 0-14 in
 one program, or one program per β, `experiments.SENSITIVITY_PARTS`), one row per β run: its
 score on the selection seeds 10-14, the chosen β in bold, and its final return and behaviour on
-the reported seeds 0-9 only; then Welch's test of AMF against Surprise on seeds 0-9, at Table
-1's β and at each one's chosen β.
+the reported seeds 0-9 only; then Welch's tests on seeds 0-9: each method's chosen β against
+Table 1's, and AMF against Surprise at Table 1's β and at each one's chosen β.
 """
 
 import argparse
