@@ -26,6 +26,8 @@ one program, or one program per β, `experiments.SENSITIVITY_PARTS`), one row pe
 score on the selection seeds 10-14, the chosen β in bold, and its final return and behaviour on
 the reported seeds 0-9 only; then Welch's tests on seeds 0-9: each method's chosen β against
 Table 1's, and AMF against Surprise at Table 1's β and at each one's chosen β.
+`<!-- table:sens_progress -->` gets one line: how many of the sweeps' runs (sweep × β) have
+finished, and the β each sweep not yet whole still has to run.
 """
 
 import argparse
@@ -267,6 +269,30 @@ def sensitivity_table(env: str, runs: Path) -> str:
             "same lanes up to float rounding): " + "; ".join(split) + "."
         )
     return protocol + "\n\n" + "\n".join(lines) + _sensitivity_welch(reported, report)
+
+
+def sensitivity_progress(runs: Path) -> str:
+    """One line: how many of the β-sensitivity runs (a sweep of `experiments.SENSITIVITY` at
+    one β, a part of `experiments.SENSITIVITY_PARTS`) have finished under `runs`, read off each
+    sweep's `sweep.json` variant statuses, and for each sweep not yet whole the β still to run
+    (a sweep without its `sweep.json` has none of its β in)."""
+    betas = experiments.SENSITIVITY_BETAS
+    done, missing = 0, []
+    for name in experiments.SENSITIVITY:
+        path = runs / name / "sweep.json"
+        record = json.loads(path.read_text()) if path.exists() else {"variants": []}
+        finished = {
+            var["values"]["env.beta"] for var in record["variants"] if var["status"] == "finished"
+        }
+        left = [beta for beta in betas if beta not in finished]
+        done += len(betas) - len(left)
+        if left:
+            missing.append(f"`{name}` at β {', '.join(f'{b:g}' for b in left)}")
+    total = len(experiments.SENSITIVITY) * len(betas)
+    line = f"Progress: {done} of {total} runs (sweep × β) have finished"
+    if not missing:
+        return line + "; every sweep is whole."
+    return line + "; still to run: " + "; ".join(missing) + "."
 
 
 def _sensitivity_welch(reported: dict, seeds) -> str:
@@ -705,24 +731,25 @@ def main(argv=None) -> int:
 
 def _sweep_sections(text: str, runs: Path) -> str:
     """REPORT.md with each `beta_<env>` table rewritten (the variants' rows), the chosen
-    β's runs in `beta_<env>_chosen` and the β sensitivity sweeps in `sens_<env>`; a section
-    without its markers is named on stderr."""
+    β's runs in `beta_<env>_chosen`, the β sensitivity sweeps in `sens_<env>` and how many of
+    their runs are in, `sens_progress`; a section without its markers is named on stderr."""
+    tables = {"sens_progress": sensitivity_progress(runs)}
     for env in BETA_ENVS:
         sweeps = [n for n in experiments.SWEEPS if n.startswith(f"beta_{env}_")]
         chosen = [n for n in experiments.CHOSEN if n.startswith(f"{env}_")]
-        tables = {
-            f"beta_{env}": sweep_table(sweeps, runs),
-            f"beta_{env}_chosen": section_table(chosen, None, runs),
-            f"sens_{env}": sensitivity_table(env, runs),
-        }
-        for section, table in tables.items():
-            pattern = re.compile(
-                rf"(<!-- table:{section} -->\n).*?(<!-- /table -->)", flags=re.DOTALL
-            )
-            if not pattern.search(text):
-                print(f"report: REPORT.md has no marker for {section}", file=sys.stderr)
-                continue
-            text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
+        tables.update(
+            {
+                f"beta_{env}": sweep_table(sweeps, runs),
+                f"beta_{env}_chosen": section_table(chosen, None, runs),
+                f"sens_{env}": sensitivity_table(env, runs),
+            }
+        )
+    for section, table in tables.items():
+        pattern = re.compile(rf"(<!-- table:{section} -->\n).*?(<!-- /table -->)", flags=re.DOTALL)
+        if not pattern.search(text):
+            print(f"report: REPORT.md has no marker for {section}", file=sys.stderr)
+            continue
+        text = pattern.sub(lambda m, t=table: m.group(1) + t + "\n" + m.group(2), text)
     return text
 
 

@@ -596,6 +596,39 @@ def test_sensitivity_without_runs_and_with_an_unfinished_sweep(tmp_path):
     assert rows[0]["status"] == "stopped"
 
 
+def test_sensitivity_progress_counts_finished_runs_and_names_the_missing_beta(tmp_path):
+    sweeps = list(experiments.SENSITIVITY)
+    assert len(sweeps) == 4 and len(experiments.SENSITIVITY_BETAS) == 3
+    assert report.sensitivity_progress(tmp_path) == (
+        "Progress: 0 of 12 runs (sweep × β) have finished; still to run: "
+        + "; ".join(f"`{name}` at β 0.2, 0.02, 0.002" for name in sweeps)
+        + "."
+    )
+    _sens_sweep(tmp_path, "amf", {b: np.arange(15.0) for b in (0.2, 0.02, 0.002)})
+    _sens_sweep(tmp_path, "surprise", {b: np.arange(15.0) for b in (0.2, 0.02)})
+    record = json.loads((tmp_path / "sens_hopper_surprise" / "sweep.json").read_text())
+    record["variants"][1]["status"] = "stopped"  # β 0.02 stopped, β 0.002 has no variant
+    (tmp_path / "sens_hopper_surprise" / "sweep.json").write_text(json.dumps(record))
+    line = report.sensitivity_progress(tmp_path)
+    assert line.startswith("Progress: 4 of 12 runs (sweep × β) have finished; still to run: ")
+    assert "`sens_hopper_surprise` at β 0.02, 0.002" in line and "sens_hopper_amf`" not in line
+    walker = [name for name in sweeps if "walker2d" in name]
+    for name in walker:
+        assert f"`{name}` at β 0.2, 0.02, 0.002" in line
+        (tmp_path / name).mkdir()
+        variants = [
+            {"index": i, "values": {"env.beta": b}, "status": "finished"}
+            for i, b in enumerate(experiments.SENSITIVITY_BETAS)
+        ]
+        (tmp_path / name / "sweep.json").write_text(json.dumps({"variants": variants}))
+    record["variants"][1]["status"] = "finished"
+    record["variants"].append({"index": 2, "values": {"env.beta": 0.002}, "status": "finished"})
+    (tmp_path / "sens_hopper_surprise" / "sweep.json").write_text(json.dumps(record))
+    assert report.sensitivity_progress(tmp_path) == (
+        "Progress: 12 of 12 runs (sweep × β) have finished; every sweep is whole."
+    )
+
+
 def _sens_part(src: Path, beta: float, last, status="finished") -> Path:
     """A part `src/sens_hopper_amf_b<β>/` as experiments.py leaves it: the sweep.json that
     amf_jax.sweep writes for that one-β program (no swept axis, so no β in its variant), its
