@@ -287,17 +287,21 @@ def run(
 
 def _resumable(run_dir: Path) -> tuple[str, dict]:
     """("finished" | "resume" | "fresh", the run's wall.json or {}): a run resumes when it
-    has a complete checkpoint, the one `amf_jax.train resume=` would restore, and its
-    wall.json, if any (a killed orchestrator leaves none), does not say it finished."""
+    has a complete checkpoint, the one `amf_jax.train resume=` would restore (a sweep: when
+    one of its variants' directories has one), and its wall.json, if any (a killed
+    orchestrator leaves none), does not say it finished. Without a checkpoint it starts
+    afresh, as `resume=` would, and its wall.json then lists no segment of the lost start."""
     from amf_jax import checkpoint  # only with --resume: jax and orbax take seconds to import
 
     wall = run_dir / "wall.json"
     record = json.loads(wall.read_text()) if wall.exists() else {}
     if record.get("finished"):
         return "finished", record
+    dirs = [run_dir]
     if (run_dir / "sweep.json").exists():  # a sweep: `resume=` continues all its programs
-        return "resume", record
-    return ("resume" if checkpoint.latest_step(run_dir) is not None else "fresh"), record
+        dirs = [d for d in run_dir.iterdir() if (d / "config.yaml").exists()]
+    has = any(checkpoint.latest_step(d) is not None for d in dirs)
+    return ("resume" if has else "fresh"), record
 
 
 def _run(names, out, parallel, deadline, extra, grace, program, received, resume=False):

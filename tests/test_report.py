@@ -255,7 +255,7 @@ def test_sigterm_to_the_experiments_process_stops_its_run_and_starts_no_more(tmp
 
 _STUB_SEGMENT = """
 import pathlib, sys
-args = dict(a.split("=", 1) for a in sys.argv[1:])
+args = dict(a.split("=", 1) for a in sys.argv[1:] if "=" in a)  # not a sweep's -m
 run_dir = pathlib.Path(args.get("run_dir") or args["resume"])
 with open(run_dir / "calls", "a") as calls:
     calls.write(" ".join(sys.argv[1:]) + "\\n")
@@ -309,6 +309,31 @@ def test_resume_starts_afresh_without_a_checkpoint_and_resumes_a_killed_orchestr
     assert wall["finished"] and not wall["wall_s_complete"]
     assert wall["segments"][0]["wall_s"] is None
     assert wall["wall_s"] == wall["segments"][1]["wall_s"]
+
+
+def test_resume_of_a_sweep_without_a_checkpoint_starts_it_afresh(tmp_path):
+    """A sweep killed before its first checkpoint (its variant directory and segment mark
+    left, no checkpoint) starts afresh with its own command, its wall.json one complete
+    segment; one with a checkpoint in a variant's directory is resumed."""
+    stub = tmp_path / "stub.py"
+    stub.write_text(_STUB_SEGMENT)
+    out = tmp_path / "runs"
+    name = "sens_hopper_surprise_b0.002"
+    run_dir = out / name
+    (run_dir / "0").mkdir(parents=True)
+    (run_dir / "0" / "config.yaml").write_text("env: {name: hopper}\n")
+    (run_dir / "sweep.json").write_text("{}")
+    mark = {"command": "python -m amf_jax.train -m ...", "started": "2026-12-18T05:00:44Z"}
+    (run_dir / experiments.SEGMENT_MARK).write_text(json.dumps(mark))
+    go = lambda: experiments.run([name], out, 1, 0, [], 5.0, (str(stub),), resume=True)  # noqa: E731
+    go()
+    calls = (run_dir / "calls").read_text().splitlines()
+    assert calls == [" ".join([*experiments.SWEEPS[name], f"run_dir={run_dir}", "progress=lines"])]
+    wall = json.loads((run_dir / "wall.json").read_text())
+    assert "segments" not in wall and wall["returncode"] == 143
+    (run_dir / "0" / "checkpoints" / "24").mkdir(parents=True)
+    go()
+    assert (run_dir / "calls").read_text().splitlines()[1] == f"resume={run_dir} progress=lines"
 
 
 _STUB_HANG = """
