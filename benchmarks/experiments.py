@@ -298,8 +298,9 @@ def _resumable(run_dir: Path) -> tuple[str, dict]:
     if record.get("finished"):
         return "finished", record
     dirs = [run_dir]
-    if (run_dir / "sweep.json").exists():  # a sweep: `resume=` continues all its programs
-        dirs = [d for d in run_dir.iterdir() if (d / "config.yaml").exists()]
+    sweep = run_dir / SWEEP_FILE
+    if sweep.exists():  # a sweep: `resume=` continues its programs from their variants' dirs
+        dirs = [run_dir / var["dir"] for var in json.loads(sweep.read_text())["variants"]]
     has = any(checkpoint.latest_step(d) is not None for d in dirs)
     return ("resume" if has else "fresh"), record
 

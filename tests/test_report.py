@@ -322,7 +322,7 @@ def test_resume_of_a_sweep_without_a_checkpoint_starts_it_afresh(tmp_path):
     run_dir = out / name
     (run_dir / "0").mkdir(parents=True)
     (run_dir / "0" / "config.yaml").write_text("env: {name: hopper}\n")
-    (run_dir / "sweep.json").write_text("{}")
+    (run_dir / "sweep.json").write_text(json.dumps({"variants": [{"index": 0, "dir": "0"}]}))
     mark = {"command": "python -m amf_jax.train -m ...", "started": "2026-12-18T05:00:44Z"}
     (run_dir / experiments.SEGMENT_MARK).write_text(json.dumps(mark))
     go = lambda: experiments.run([name], out, 1, 0, [], 5.0, (str(stub),), resume=True)  # noqa: E731
