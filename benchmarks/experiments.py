@@ -211,7 +211,7 @@ def select_variant(sweep_dir: Path, seeds=None) -> dict:
     `final_return` added. ValueError if a variant is not finished."""
     from amf_jax.plot import read_metrics  # here only: jax takes seconds to import
 
-    record = json.loads((sweep_dir / "sweep.json").read_text())
+    record = json.loads((sweep_dir / SWEEP_FILE).read_text())
     best = None
     for var in record["variants"]:
         if var["status"] != "finished":

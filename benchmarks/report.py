@@ -156,7 +156,7 @@ def sweep_table(sweeps: list[str], runs: Path) -> str:
     header = ["sweep", "variant", "β", "seeds", "env steps", "final return", "status"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for sweep in sweeps:
-        path = runs / sweep / "sweep.json"
+        path = runs / sweep / experiments.SWEEP_FILE
         if not path.exists():
             continue
         record = json.loads(path.read_text())
@@ -225,9 +225,9 @@ def sensitivity_table(env: str, runs: Path) -> str:
     split = []  # sweeps run one β per program (experiments.SENSITIVITY_PARTS)
     for method in ("amf", "surprise"):
         sweep = runs / f"sens_{env}_{method}"
-        if not (sweep / "sweep.json").exists():
+        if not (sweep / experiments.SWEEP_FILE).exists():
             continue
-        record = json.loads((sweep / "sweep.json").read_text())
+        record = json.loads((sweep / experiments.SWEEP_FILE).read_text())
         if record.get("parts"):
             names = ", ".join(f"`{part['name']}`" for part in record["parts"].values())
             split.append(f"`{sweep.name}` ({names})")
@@ -279,7 +279,7 @@ def sensitivity_progress(runs: Path) -> str:
     betas = experiments.SENSITIVITY_BETAS
     done, missing = 0, []
     for name in experiments.SENSITIVITY:
-        path = runs / name / "sweep.json"
+        path = runs / name / experiments.SWEEP_FILE
         record = json.loads(path.read_text()) if path.exists() else {"variants": []}
         finished = {
             var["values"]["env.beta"] for var in record["variants"] if var["status"] == "finished"
