@@ -232,6 +232,14 @@ def make_spec(cfg: config_lib.TrainConfig) -> Spec:
     )
 
 
+def replay_capacity(cfg, module: intrinsic.IntrinsicModule) -> int:
+    """The buffer the method reads: `cfg.replay_capacity`, or its newest window where it reads
+    only that (at least one rollout, which every iteration pushes)."""
+    if module.replay_window is None:
+        return cfg.replay_capacity
+    return min(cfg.replay_capacity, max(module.replay_window, cfg.batch_size))
+
+
 def init(spec: Spec, key: jax.Array) -> TrainState:
     """A fresh TrainState: networks, optimisers, module, empty buffer, reset envs."""
     cfg = spec.cfg
@@ -251,7 +259,7 @@ def init(spec: Spec, key: jax.Array) -> TrainState:
         obs_stats=running_stats.init(obs_size),
         reward_stats=running_stats.init(1),
         discounted_return=jnp.zeros((cfg.num_envs,)),
-        replay=replay.init(cfg.replay_capacity, obs_size, act_size),
+        replay=replay.init(replay_capacity(cfg, spec.module), obs_size, act_size),
         env_state=env_state,
         episodes=EpisodeStats(*(jnp.zeros(EPISODE_WINDOW),) * 3, jnp.zeros((), jnp.int32)),
         key=key,

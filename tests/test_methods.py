@@ -2,6 +2,8 @@
 tiny inputs (no physics), Table 1 as configured, and one jitted model + learning phase of every
 method on one shared real Hopper rollout (slow: one compile per method)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -273,8 +275,9 @@ def test_module_reward_is_bounded_and_unnormalised():
 
 @pytest.fixture(scope="module")
 def shared_rollout():
-    """Two real rollouts of the tiny Hopper (one physics compile), shared by every method."""
-    trainer = trainer_lib.make_trainer(_cfg("ppo"))
+    """Two real rollouts of the tiny Hopper (one physics compile), shared by every method, in
+    the whole `replay_capacity` buffer (AMF's: PPO's would keep one rollout only)."""
+    trainer = trainer_lib.make_trainer(_cfg("amf"))
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     rollout = jax.jit(trainer.phases.rollout)
     state, traj = rollout(state, jax.random.PRNGKey(1))
@@ -376,3 +379,31 @@ def test_module_full_iteration_with_physics():
     assert all(jax.tree.leaves(moved))
     assert np.isfinite(float(m2["module/eta_norm"])) and float(m2["meta/skipped"]) == 0.0
     assert abs(float(m2["intrinsic/reward_mean"])) <= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["curiosity", "module"])
+def test_keeping_only_the_replay_window_changes_nothing_else(method):
+    """A method that reads only its newest transitions (curiosity: the model batch; the
+    module: none) keeps only those; four iterations end in the same state, leaf for leaf, as
+    with the whole `replay_capacity` buffer. The window of 48 spans 1.5 rollouts of 32, so a
+    window too small, or a wrong FIFO order once the short buffer wraps, would show."""
+    cfg = _cfg(method, "method.model.batch_size=48")
+    short = trainer_lib.make_spec(cfg)
+    whole = short._replace(module=short.module._replace(replay_window=None))
+    starts, ends = [], []
+    for spec in (short, whole):
+        step = jax.jit(functools.partial(trainer_lib.iteration, spec))
+        state = jax.jit(functools.partial(trainer_lib.init, spec))(jax.random.PRNGKey(3))
+        starts.append(jax.device_get(state))
+        for _ in range(4):  # the warm-up, then three training iterations
+            state, _ = step(state)
+        ends.append(jax.device_get(state))
+    assert ends[1].replay.obs.shape[0] == 256
+    assert ends[0].replay.obs.shape[0] == {"curiosity": 48, "module": 32}[method]
+    assert int(ends[0].replay.size) == ends[0].replay.obs.shape[0]  # full, wrapped
+    rest = [s._replace(replay=None) for s in ends]
+    same = jax.tree.map(np.array_equal, rest[0], rest[1])
+    assert all(jax.tree.leaves(same)), method
+    trained = jax.tree.map(np.array_equal, starts[0].policy.params, rest[0].policy.params)
+    assert not any(jax.tree.leaves(trained))  # every policy leaf moved

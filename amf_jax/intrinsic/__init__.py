@@ -19,6 +19,12 @@ which `make` turns into an :class:`IntrinsicModule`:
 - `learns_meta`: whether the trainer takes meta-steps on `meta_params`.
 - `normalize` (optional, default True): whether eq. 16 applies (False for the LIRPG module,
   whose r_η is already in [−1, 1], App. D).
+- `replay_window` (optional, default None): how many of the newest transitions `update`
+  reads, or None where it samples the whole buffer. The trainer then keeps only that many
+  (at least one rollout) instead of `replay_capacity`: 0 for PPO and the module, which read
+  none, the model batch for curiosity, infogain and disagreement. The results are the same;
+  the state, its checkpoints and a sweep's memory lose the unread buffer (1.1M transitions a
+  seed at App. D's capacity, ≈ 110 MB of Hopper float32 per seed).
 
 One meta-step (`meta.meta_step`) serves every method with `learns_meta`; the trainer has no
 method-specific code path.
@@ -53,6 +59,7 @@ class IntrinsicModule(NamedTuple):
     diagnostics: Callable
     learns_meta: bool
     normalize: bool
+    replay_window: int | None
 
 
 REGISTRY: dict[str, Callable[..., Any]] = {
@@ -85,6 +92,11 @@ def make(cfg, obs_size: int, action_size: int) -> IntrinsicModule:
         raise ValueError(
             f"unknown method {cfg.method.name!r}; allowed: {', '.join(REGISTRY)}"
         ) from None
-    fields = {"metrics": input_metrics, "diagnostics": lambda *_: {}, "normalize": True}
+    fields = {
+        "metrics": input_metrics,
+        "diagnostics": lambda *_: {},
+        "normalize": True,
+        "replay_window": None,
+    }
     fields.update(factory(cfg, obs_size, action_size))
     return IntrinsicModule(**fields)

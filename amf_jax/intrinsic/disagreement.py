@@ -52,4 +52,4 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         r = variance(ens.predict(state.models, x))
         return jax.lax.stop_gradient(r.reshape((1,) + traj.reward.shape))
 
-    return common.bonus_method(init, update, reward_input)
+    return {**common.bonus_method(init, update, reward_input), "replay_window": mcfg.batch_size}

@@ -114,7 +114,7 @@ def _make(cfg, obs_size: int, action_size: int, h: float | None) -> dict:
         r = e["forward"] if h is None else e["forward"] + h * (e["marginal"] - e["forward"])
         return jax.lax.stop_gradient(r[None])
 
-    return common.bonus_method(init, update, reward_input)
+    return {**common.bonus_method(init, update, reward_input), "replay_window": mcfg.batch_size}
 
 
 def make_curiosity(cfg, obs_size: int, action_size: int) -> dict:

@@ -58,4 +58,5 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         metrics=metrics,
         learns_meta=True,
         normalize=False,
+        replay_window=0,
     )

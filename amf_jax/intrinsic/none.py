@@ -29,4 +29,5 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         meta_params=lambda state: state.meta,
         with_meta_params=lambda state, p: state._replace(meta=p),
         learns_meta=False,
+        replay_window=0,
     )
