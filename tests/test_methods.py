@@ -366,12 +366,25 @@ def test_surprise_equals_amf_with_one_model(shared_rollout):
 
 @pytest.mark.slow
 def test_module_full_iteration_with_physics():
-    """The pytree meta-parameter η through the whole jitted iteration (warm-up + training)."""
-    trainer = trainer_lib.make_trainer(_cfg("module"))
+    """The pytree meta-parameter η through the whole jitted iteration (warm-up + training),
+    and the same three iterations with the whole `replay_capacity` buffer instead of the one
+    rollout the module keeps (it reads none): every other leaf of the state ends equal."""
+    cfg = _cfg("module")
+    trainer = trainer_lib.make_trainer(cfg)
     step = jax.jit(trainer.iteration)
     s0 = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     s1, m1 = step(s0)
     s2, m2 = step(s1)
+    s3, _ = step(s2)
+    spec = trainer_lib.make_spec(cfg)
+    whole = spec._replace(module=spec.module._replace(replay_window=None))
+    w_step = jax.jit(functools.partial(trainer_lib.iteration, whole))
+    w = jax.jit(functools.partial(trainer_lib.init, whole))(jax.random.PRNGKey(0))
+    for _ in range(3):
+        w, _ = w_step(w)
+    assert (s3.replay.obs.shape[0], w.replay.obs.shape[0]) == (cfg.batch_size, 256)
+    same = jax.tree.map(np.array_equal, s3._replace(replay=None), w._replace(replay=None))
+    assert all(jax.tree.leaves(same))
     assert m1["warmup"] == 1.0 and m2["warmup"] == 0.0
     eq = jax.tree.map(jnp.array_equal, s0.intrinsic.eta, s1.intrinsic.eta)
     assert all(jax.tree.leaves(eq))  # warm-up leaves η alone
@@ -381,29 +394,30 @@ def test_module_full_iteration_with_physics():
     assert abs(float(m2["intrinsic/reward_mean"])) <= 1.0
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("method", ["curiosity", "module"])
-def test_keeping_only_the_replay_window_changes_nothing_else(method):
-    """A method that reads only its newest transitions (curiosity: the model batch; the
-    module: none) keeps only those; four iterations end in the same state, leaf for leaf, as
-    with the whole `replay_capacity` buffer. The window of 48 spans 1.5 rollouts of 32, so a
-    window too small, or a wrong FIFO order once the short buffer wraps, would show."""
-    cfg = _cfg(method, "method.model.batch_size=48")
-    short = trainer_lib.make_spec(cfg)
-    whole = short._replace(module=short.module._replace(replay_window=None))
-    starts, ends = [], []
-    for spec in (short, whole):
-        step = jax.jit(functools.partial(trainer_lib.iteration, spec))
-        state = jax.jit(functools.partial(trainer_lib.init, spec))(jax.random.PRNGKey(3))
-        starts.append(jax.device_get(state))
-        for _ in range(4):  # the warm-up, then three training iterations
-            state, _ = step(state)
-        ends.append(jax.device_get(state))
-    assert ends[1].replay.obs.shape[0] == 256
-    assert ends[0].replay.obs.shape[0] == {"curiosity": 48, "module": 32}[method]
-    assert int(ends[0].replay.size) == ends[0].replay.obs.shape[0]  # full, wrapped
-    rest = [s._replace(replay=None) for s in ends]
-    same = jax.tree.map(np.array_equal, rest[0], rest[1])
-    assert all(jax.tree.leaves(same)), method
-    trained = jax.tree.map(np.array_equal, starts[0].policy.params, rest[0].policy.params)
-    assert not any(jax.tree.leaves(trained))  # every policy leaf moved
+def test_methods_that_read_their_newest_transitions_keep_only_those():
+    """`trainer.replay_capacity` per method, and the FIFO window that curiosity, infogain and
+    disagreement read (`common.newest`) equal in the short buffer and in the whole one, after
+    the short one has wrapped twice (no physics: random transitions)."""
+    cfg = _cfg("ppo", "method.model.batch_size=48")  # a window of 1.5 rollouts of 32
+    window = {"ppo": 32, "module": 32, "curiosity": 48, "infogain": 48, "disagreement": 48}
+    for method in METHODS:
+        c = _cfg(method, "method.model.batch_size=48")
+        got = trainer_lib.replay_capacity(c, intrinsic.make(c, 3, 2))
+        assert got == window.get(method, 256), method
+    short, whole = replay.init(48, 3, 2), replay.init(256, 3, 2)
+    keys = jax.random.split(jax.random.PRNGKey(0), 5)
+    for i, k in enumerate(keys):
+        ko, ka, kn = jax.random.split(k, 3)
+        n = cfg.batch_size
+        batch = replay.Transitions(
+            jax.random.normal(ko, (n, 3)),
+            jax.random.normal(ka, (n, 2)),
+            jax.random.normal(kn, (n, 3)),
+        )
+        short, whole = replay.push(short, batch), replay.push(whole, batch)
+        a, b = common.newest(short, 48), common.newest(whole, 48)
+        if i >= 1:  # from the second push on, both hold the newest 48
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_array_equal(x, y)
+    assert int(short.size) == 48 and int(whole.size) == 5 * 32
+    np.testing.assert_array_equal(common.newest(short, 32).obs, batch.obs)
