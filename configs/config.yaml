@@ -16,7 +16,7 @@ total_steps: ${env.budget}   # training env steps; the replay warm-up is extra (
 num_envs: 16                 # num_envs * unroll_length = the PPO batch L (2048 in the paper)
 unroll_length: 128
 run_dir: runs/${env.name}_${method.name}_s${seed}
-replay_capacity: 1100000     # App. D: 1.1M, FIFO (methods that read only their newest rollout keep that)
+replay_capacity: 1100000     # App. D: 1.1M, FIFO (methods that read only their newest transitions keep those)
 warmup_batches: 40           # App. D: B = 40 batches of the initial policy before training
 log_every: 5                 # iterations per chunk (the warm-up's and the run's last may be shorter)
 resume: ""                   # a run directory: continue it from its latest checkpoint

@@ -398,17 +398,16 @@ def test_methods_that_read_their_newest_transitions_keep_only_those():
     """`trainer.replay_capacity` per method, and the FIFO window that curiosity, infogain and
     disagreement read (`common.newest`) equal in the short buffer and in the whole one, after
     the short one has wrapped twice (no physics: random transitions)."""
-    cfg = _cfg("ppo", "method.model.batch_size=48")  # a window of 1.5 rollouts of 32
     window = {"ppo": 32, "module": 32, "curiosity": 48, "infogain": 48, "disagreement": 48}
     for method in METHODS:
-        c = _cfg(method, "method.model.batch_size=48")
+        c = _cfg(method, "method.model.batch_size=48")  # a window of 1.5 rollouts of 32
         got = trainer_lib.replay_capacity(c, intrinsic.make(c, 3, 2))
         assert got == window.get(method, 256), method
+    n = c.batch_size  # one rollout
     short, whole = replay.init(48, 3, 2), replay.init(256, 3, 2)
     keys = jax.random.split(jax.random.PRNGKey(0), 5)
     for i, k in enumerate(keys):
         ko, ka, kn = jax.random.split(k, 3)
-        n = cfg.batch_size
         batch = replay.Transitions(
             jax.random.normal(ko, (n, 3)),
             jax.random.normal(ka, (n, 2)),
