@@ -403,7 +403,7 @@ def test_methods_that_read_their_newest_transitions_keep_only_those():
         c = _cfg(method, "method.model.batch_size=48")  # a window of 1.5 rollouts of 32
         got = trainer_lib.replay_capacity(c, intrinsic.make(c, 3, 2))
         assert got == window.get(method, 256), method
-    n = c.batch_size  # one rollout
+    n = c.batch_size  # one rollout (the loop's last config; every method's is the same size)
     short, whole = replay.init(48, 3, 2), replay.init(256, 3, 2)
     keys = jax.random.split(jax.random.PRNGKey(0), 5)
     for i, k in enumerate(keys):
