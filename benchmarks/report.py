@@ -92,13 +92,18 @@ SECTIONS = {
         for env in ("hopper", "walker2d")
     },
     # Issue 22, the paper's protocol with the faithful defaults: Hopper and Walker2d at their
-    # 3M budget, Ant at 1M, all eight Fig. 2 methods (whichever have been run).
+    # 3M budget, Ant and HalfCheetah at 1M, all eight Fig. 2 methods (whichever have been run).
     **{
         f"protocol_{env}": (
             [f"{env}_{m}{suffix}" for m in experiments.FIG2_METHODS],
             f"{env}_amf{suffix}",
         )
-        for env, suffix in (("hopper", "_3m"), ("walker2d", "_3m"), ("ant", ""))
+        for env, suffix in (
+            ("hopper", "_3m"),
+            ("walker2d", "_3m"),
+            ("ant", ""),
+            ("halfcheetah", "_1m"),
+        )
     },
     "fig3bd_walker2d": (
         [

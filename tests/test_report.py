@@ -772,7 +772,8 @@ def test_report_writes_the_sensitivity_sections(tmp_path):
 
 
 def test_protocol_sections_and_claims_name_every_fig2_method():
-    for env, suffix in (("hopper", "_3m"), ("walker2d", "_3m"), ("ant", "")):
+    protocol = (("hopper", "_3m"), ("walker2d", "_3m"), ("ant", ""), ("halfcheetah", "_1m"))
+    for env, suffix in protocol:
         names, reference = report.SECTIONS[f"protocol_{env}"]
         assert reference == f"{env}_amf{suffix}"
         assert all(n in experiments.EXPERIMENTS for n in names)
