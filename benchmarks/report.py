@@ -91,19 +91,14 @@ SECTIONS = {
         )
         for env in ("hopper", "walker2d")
     },
-    # Issue 22, the paper's protocol with the faithful defaults: Hopper and Walker2d at their
-    # 3M budget, Ant and HalfCheetah at 1M, all eight Fig. 2 methods (whichever have been run).
+    # Issue 22, the paper's protocol with the faithful defaults: every PROTOCOL_ENVS env at
+    # its budget, all eight Fig. 2 methods (whichever have been run).
     **{
         f"protocol_{env}": (
             [f"{env}_{m}{suffix}" for m in experiments.FIG2_METHODS],
             f"{env}_amf{suffix}",
         )
-        for env, suffix in (
-            ("hopper", "_3m"),
-            ("walker2d", "_3m"),
-            ("ant", ""),
-            ("halfcheetah", "_1m"),
-        )
+        for env, suffix, _ in PROTOCOL_ENVS
     },
     "fig3bd_walker2d": (
         [

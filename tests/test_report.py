@@ -772,15 +772,11 @@ def test_report_writes_the_sensitivity_sections(tmp_path):
 
 
 def test_protocol_sections_and_claims_name_every_fig2_method():
-    protocol = (("hopper", "_3m"), ("walker2d", "_3m"), ("ant", ""), ("halfcheetah", "_1m"))
-    for env, suffix in protocol:
+    envs = [env for env, _, _ in report.PROTOCOL_ENVS]
+    assert envs == ["hopper", "walker2d", "ant", "halfcheetah", "humanoid", "inverted_pendulum"]
+    for env, suffix, _ in report.PROTOCOL_ENVS:
         names, reference = report.SECTIONS[f"protocol_{env}"]
         assert reference == f"{env}_amf{suffix}"
         assert all(n in experiments.EXPERIMENTS for n in names)
         assert len(names) == 8
         assert names == [f"{env}_{m}{suffix}" for m in experiments.FIG2_METHODS]
-    # Every protocol env's claim rows name experiments that experiments.py can run.
-    for env, suffix, _ in report.PROTOCOL_ENVS:
-        assert all(
-            f"{env}_{m}{suffix}" in experiments.EXPERIMENTS for m in experiments.FIG2_METHODS
-        )
