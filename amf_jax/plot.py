@@ -193,7 +193,11 @@ def _by_env(groups: list[dict]) -> dict[str, list[dict]]:
 def _panels(plt, n: int):
     cols = min(n, 3)
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False)
+    # Constrained layout makes room for each panel's legend below it (`_band_plot`), which a
+    # second row would otherwise cover.
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False, layout="constrained"
+    )
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     return fig, list(axes.flat[:n])
@@ -345,7 +349,6 @@ def _k_plot(plt, groups: list[dict], path: Path) -> Path | None:
         ax.set_xlabel("K (number of models; 0 = PPO)")
         ax.set_ylabel(f"final return (last {FINAL_ROWS} rows)")
         ax.grid(alpha=0.3)
-    fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

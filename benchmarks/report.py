@@ -116,7 +116,7 @@ SECTIONS = {
 
 
 # The README's figure: the paper's protocol (issue 22), every Fig. 2 method made so far, one
-# panel per env (one platform: the CPU).
+# panel per env, each from one platform (InvertedPendulum from a GPU, the others the CPU).
 SUMMARY = [
     f"{env}_{m}{suffix}" for env, suffix, _ in PROTOCOL_ENVS for m in experiments.FIG2_METHODS
 ]

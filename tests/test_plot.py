@@ -110,6 +110,34 @@ def test_a_label_keeps_its_colour_in_every_env_panel(tmp_path, monkeypatch):
     assert colour["hopper"]["amf [1 seed]"] == "C0"
 
 
+def test_a_legend_below_a_panel_leaves_the_panel_under_it_uncovered(tmp_path, monkeypatch):
+    """Four envs make two rows of panels; each panel's legend hangs below it, so the layout
+    must push the second row down past the first row's legends (README's summary figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = []
+    for env in ("hopper", "walker2d", "ant", "halfcheetah"):
+        for method in ("amf", "ppo", "surprise", "curiosity", "hashing", "infogain"):
+            path = _run(tmp_path / f"{env}_{method}", method, 2, [0])
+            config = yaml.safe_load((path / "config.yaml").read_text())
+            config["env"]["name"] = env
+            (path / "config.yaml").write_text(yaml.safe_dump(config))
+            runs.append(path)
+    closed = []
+    monkeypatch.setattr(plt, "close", closed.append)
+    plot._band_plot(plt, plot.group_runs(runs), "episode_return", "r", tmp_path / "a.png")
+    fig = closed[0]
+    renderer = fig.canvas.get_renderer()
+    axes = {ax.get_title(): ax for ax in fig.axes if ax.get_visible()}
+    legend = axes["hopper"].get_legend().get_window_extent(renderer)
+    below = axes["halfcheetah"].get_tightbbox(renderer)  # its title and tick labels too
+    assert len(axes["hopper"].get_legend().get_texts()) == 6
+    assert legend.y0 > below.y1, (legend, below)
+
+
 def test_no_k_plot_when_runs_share_k(runs, tmp_path):
     paths = plot.plot(runs[:2], tmp_path / "p")
     assert sorted(p.name for p in paths) == ["alpha.png", "learning_curves.png"]
