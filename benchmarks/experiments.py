@@ -13,7 +13,8 @@ after `--grace` seconds) and keeps what it logged; SIGINT or SIGTERM to this pro
 same at once and starts no further runs; `--tar FILE` packs the run directories without their
 checkpoints into one file, and `--import TAR_OR_DIR --out benchmarks/results/runs` brings runs
 into the repository (thinned; a part of a β-sensitivity sweep, `SENSITIVITY_PARTS`, into its
-whole sweep). `--resume` continues each named run that was stopped with a
+whole sweep; the two halves of five seeds of a run, `SEED_HALVES`, e.g.
+`halfcheetah_surprise_1m_seeds0-4` and `_seeds5-9` run with `--parallel 2`, into that run). `--resume` continues each named run that was stopped with a
 checkpoint in `--out` (`python -m amf_jax.train resume=RUN_DIR`, its log appended to), starts
 those with none afresh, and skips those that finished.
 Each run directory gets `wall.json`: the exact command, device, start and end times, wall
@@ -132,6 +133,25 @@ EXPERIMENTS.update(
     {
         f"inverted_pendulum_{m}_3m": (*PROTOCOL, "env=inverted_pendulum", f"method={m}")
         for m in FIG2_METHODS
+    }
+)
+# Point 4 on the 2-core CPU: one process of ten seeds keeps about one core busy, and 1M steps of
+# HalfCheetah take it 2-3 h, more than a session, while a checkpoint that holds the 1.1M replay
+# (≈ 1 GB) cannot travel in git. So each of these runs also comes as two halves of five seeds,
+# `NAME_seeds0-4` and `NAME_seeds5-9`, to run side by side (`--parallel 2`). Seed i of a run is
+# `cfg.seed + i`, so the halves train NAME's ten seeds, and `--import` joins them into NAME
+# (`_join_halves`).
+HALF = 5
+SEED_HALVES = {
+    f"{name}_seeds{lo}-{lo + HALF - 1}": (name, lo)
+    for env, budget in (("halfcheetah", "1m"), ("humanoid", "1m"), ("inverted_pendulum", "3m"))
+    for name in (f"{env}_{m}_{budget}" for m in FIG2_METHODS)
+    for lo in (0, HALF)
+}
+EXPERIMENTS.update(
+    {
+        part: tuple(_merge(EXPERIMENTS[name], (f"seed={lo}", f"num_seeds={HALF}")))
+        for part, (name, lo) in SEED_HALVES.items()
     }
 )
 # `hopper_amf` itself, run on the other platform: CPU and GPU round floats differently, so the
@@ -566,15 +586,73 @@ def _route_parts(files: list, dest: Path) -> list:
     return routed
 
 
+def _join_halves(files: list) -> list:
+    """The files to import with each pair of SEED_HALVES runs joined into their whole run:
+    both halves' metrics rows (each row names its seed), the config of ten seeds from the
+    first seed on, run_info's starts of both, and a wall.json of the two halves side by side
+    (wall time the longer one's, `halves` both records). ValueError where a half comes without
+    its other half or the two differ in more than their seeds."""
+    import yaml  # here only: a dependency of the trainer's config, not of this script
+
+    by_whole: dict[str, dict[int, dict[str, str]]] = {}
+    kept = []
+    for run, name, text in files:
+        if run in SEED_HALVES:
+            whole, lo = SEED_HALVES[run]
+            by_whole.setdefault(whole, {}).setdefault(lo, {})[name] = text
+        else:
+            kept.append((run, name, text))
+    for whole, halves in sorted(by_whole.items()):
+        parts = [p for p, (w, _) in SEED_HALVES.items() if w == whole]
+        if len(halves) != len(parts):
+            raise ValueError(f"{whole}: both halves ({', '.join(parts)}) go in one import")
+        (lo, a), (_, b) = sorted(halves.items())
+        for need in ("config.yaml", "wall.json", "metrics.jsonl"):
+            if need not in a or need not in b:
+                raise ValueError(f"{whole}: a half without its {need}")
+        ca, cb = yaml.safe_load(a["config.yaml"]), yaml.safe_load(b["config.yaml"])
+        differ = sorted(
+            k for k in {*ca, *cb} - {"seed", "num_seeds", "run_dir"} if ca.get(k) != cb.get(k)
+        )
+        if differ or cb["seed"] != ca["seed"] + ca["num_seeds"]:
+            raise ValueError(f"{whole}: the halves differ in {differ or ['seed']}")
+        config = {**ca, "num_seeds": ca["num_seeds"] + cb["num_seeds"]}
+        config["run_dir"] = str(Path(str(ca.get("run_dir", whole))).parent / whole)
+        wa, wb = json.loads(a["wall.json"]), json.loads(b["wall.json"])
+        devices = sorted({str(w.get("device", "?")) for w in (wa, wb)})
+        wall = {
+            "name": whole,
+            "device": " / ".join(devices),
+            "finished": bool(wa.get("finished")) and bool(wb.get("finished")),
+            "parallel": max(wa.get("parallel", 1), wb.get("parallel", 1)),
+            "halves": [wa, wb],
+        }
+        if "wall_s" in wa and "wall_s" in wb:
+            wall["wall_s"] = max(wa["wall_s"], wb["wall_s"])
+        if wa.get("wall_s_complete") is False or wb.get("wall_s_complete") is False:
+            wall["wall_s_complete"] = False
+        joined = {
+            "config.yaml": yaml.safe_dump(config, sort_keys=False),
+            "wall.json": json.dumps(wall, indent=2) + "\n",
+            "metrics.jsonl": a["metrics.jsonl"].rstrip("\n") + "\n" + b["metrics.jsonl"],
+        }
+        if "run_info.json" in a and "run_info.json" in b:
+            starts = [json.loads(h["run_info.json"]).get("starts", []) for h in (a, b)]
+            joined["run_info.json"] = json.dumps({"starts": starts[0] + starts[1]}, indent=1) + "\n"
+        kept += [(whole, name, text) for name, text in joined.items()]
+    return kept
+
+
 def import_runs(source: Path, dest: Path, every: int) -> list[Path]:
     """Copy runs into `dest` from a tar of `pack` or a directory of run directories (a run
     made on this machine): config.yaml, wall.json, run_info.json, and metrics.jsonl thinned
     by `_thin` and stored gzipped as metrics.jsonl.gz (no timestamp in the header, so the same
     rows give the same bytes); checkpoints, TensorBoard events and logs stay out of the
     repository. A part of a β-sensitivity sweep (SENSITIVITY_PARTS) goes into its whole sweep
-    (`_route_parts`; ValueError, nothing written, for a bad one)."""
+    (`_route_parts`; ValueError, nothing written, for a bad one), the two SEED_HALVES of a run
+    into that run (`_join_halves`, likewise)."""
     done = []
-    for run, name, text in _route_parts(list(_run_files(source)), dest):
+    for run, name, text in _route_parts(_join_halves(list(_run_files(source))), dest):
         run_dir = dest / run
         run_dir.mkdir(parents=True, exist_ok=True)
         if name == "metrics.jsonl":

@@ -177,6 +177,56 @@ def test_an_imported_run_reads_back_as_the_run_it_came_from(tmp_path):
         plot.read_metrics(tmp_path)
 
 
+def _half(path: Path, lo: int, finals: list[float], steps: int, **config) -> Path:
+    """One SEED_HALVES run: `_run`'s files with seeds lo, lo + 1, ... and a wall.json."""
+    _run(path, "amf", finals, steps)
+    cfg = yaml.safe_load((path / "config.yaml").read_text())
+    cfg.update(seed=lo, num_seeds=len(finals), run_dir=f"/tmp/cpu/{path.name}", **config)
+    (path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    lines = (path / "metrics.jsonl").read_text().splitlines()
+    rows = [{**r, "seed": r["seed"] + lo} for r in map(json.loads, lines)]
+    (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    wall = {"device": "cpu", "finished": True, "wall_s": 100.0 + lo, "parallel": 2}
+    (path / "wall.json").write_text(json.dumps(wall))
+    (path / "run_info.json").write_text(json.dumps({"starts": [{"argv": [f"seed={lo}"]}]}))
+    return path
+
+
+def test_seed_halves_import_as_the_run_of_ten_seeds(tmp_path, capsys):
+    from amf_jax import plot
+
+    src = tmp_path / "src"
+    finals = [[10.0, 11.0, 12.0, 13.0, 14.0], [20.0, 21.0, 22.0, 23.0, 24.0]]
+    for lo, f in zip((0, 5), finals, strict=True):
+        _half(src / f"halfcheetah_amf_1m_seeds{lo}-{lo + 4}", lo, f, 3000)
+    out = tmp_path / "out"
+    assert experiments.main(["--import", str(src), "--out", str(out), "--thin", "1"]) == 0
+    assert [p.name for p in out.iterdir()] == ["halfcheetah_amf_1m"]
+    run = out / "halfcheetah_amf_1m"
+    config, rows = plot.load_run(run)
+    assert (config["seed"], config["num_seeds"]) == (0, 10)
+    assert config["run_dir"] == "/tmp/cpu/halfcheetah_amf_1m"
+    np.testing.assert_array_equal(report.returns_at(rows), finals[0] + finals[1])
+    assert sorted(rows) == list(range(10))
+    wall = json.loads((run / "wall.json").read_text())
+    assert wall["wall_s"] == 105.0 and wall["finished"] and wall["device"] == "cpu"
+    assert [h["wall_s"] for h in wall["halves"]] == [100.0, 105.0]
+    starts = json.loads((run / "run_info.json").read_text())["starts"]
+    assert [s["argv"] for s in starts] == [["seed=0"], ["seed=5"]]
+    # One half alone, or halves that differ beyond their seeds: one line, exit 2, no files.
+    lone = tmp_path / "lone"
+    _half(lone / "halfcheetah_ppo_1m_seeds5-9", 5, finals[1], 3000)
+    odd = tmp_path / "odd"
+    _half(odd / "humanoid_ppo_1m_seeds0-4", 0, finals[0], 3000)
+    _half(odd / "humanoid_ppo_1m_seeds5-9", 5, finals[1], 3000, total_steps=7)
+    for source, says in ((lone, "both halves"), (odd, "differ in ['total_steps']")):
+        capsys.readouterr()
+        assert experiments.main(["--import", str(source), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and says in err, err
+        assert not (tmp_path / "o").exists()
+
+
 def test_experiment_overrides_replace_keys_of_the_same_name():
     assert experiments._merge(["a=1", "b=2"], ["b=3", "c=4"]) == ["a=1", "b=3", "c=4"]
 
@@ -187,7 +237,15 @@ def test_every_experiment_is_a_valid_config(name):
 
     overrides = experiments._merge(experiments.EXPERIMENTS[name], ["run_dir=/tmp/x"])
     cfg = train.load_config(overrides)
-    assert cfg.num_seeds == 10 and cfg.batch_size == 2048 and cfg.env.delay in (0, 40)
+    seeds = (cfg.seed, cfg.num_seeds)
+    if name in experiments.SEED_HALVES:  # seeds 0-4 or 5-9 of the run it is half of
+        whole, lo = experiments.SEED_HALVES[name]
+        assert name.startswith(whole) and seeds == (lo, 5)
+        same = experiments._merge(experiments.EXPERIMENTS[name], ["num_seeds=10"])
+        assert [o for o in same if o != f"seed={lo}"] == list(experiments.EXPERIMENTS[whole])
+    else:
+        assert seeds == (0, 10)
+    assert cfg.batch_size == 2048 and cfg.env.delay in (0, 40)
     # Whole chunks of log_every iterations (warm-up included), so the host syncs every 8.
     assert (cfg.warmup_batches + cfg.num_iterations) % cfg.log_every == 0
 

@@ -127,13 +127,21 @@ def test_num_seeds_trains_each_seed_as_its_own_run(reference, tmp_path):
     assert [r["iteration"] for r in seed0] == list(range(3, TOTAL + 1))
     assert seed0[-1]["env_steps"] == seed1[-1]["env_steps"] == 5120
     # Seed 0 of the pair is the one-seed run of seed 0 (the reference), up to the float
-    # rounding of batched kernels; seed 1 is another run.
-    want = _rows(reference)
+    # rounding of batched kernels; seed 1 is another run, the one-seed run of seed 1: seed i
+    # of a run is cfg.seed + i, which experiments.SEED_HALVES relies on (five seeds from 5 are
+    # seeds 5-9 of ten from 0).
+    one = tmp_path / "seed1"
+    proc = _cli(*ARGS, "seed=1", f"run_dir={one}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    want, want1 = _rows(reference), _rows(one)
+    assert {r["seed"] for r in want1} == {1}
     for key in ("episode_return", "amf/alpha", "ppo/value_loss", "model/nll"):
-        got = np.array([r[key] for r in seed0], dtype=float)
         ref = np.array([r[key] for r in want], dtype=float)
         rtol, atol = CLOSE[key]
-        np.testing.assert_allclose(got, ref, rtol=rtol, atol=atol, err_msg=key)
+        for lane, single in ((seed0, want), (seed1, want1)):
+            got = np.array([r[key] for r in lane], dtype=float)
+            ref_lane = np.array([r[key] for r in single], dtype=float)
+            np.testing.assert_allclose(got, ref_lane, rtol=rtol, atol=atol, err_msg=key)
         assert not np.allclose([r[key] for r in seed1], ref, rtol=rtol, atol=atol), key
 
 
