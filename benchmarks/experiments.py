@@ -14,9 +14,10 @@ same at once and starts no further runs; `--tar FILE` packs the run directories 
 checkpoints into one file, and `--import TAR_OR_DIR --out benchmarks/results/runs` brings runs
 into the repository (thinned; a part of a β-sensitivity sweep, `SENSITIVITY_PARTS`, into its
 whole sweep; the two halves of five seeds of a run, `SEED_HALVES`, e.g.
-`halfcheetah_surprise_1m_seeds0-4` and `_seeds5-9` run with `--parallel 2`, into that run). `--resume` continues each named run that was stopped with a
-checkpoint in `--out` (`python -m amf_jax.train resume=RUN_DIR`, its log appended to), starts
-those with none afresh, and skips those that finished.
+`halfcheetah_surprise_1m_seeds0-4` and `_seeds5-9` run with `--parallel 2`, into that run).
+`--resume` continues each named run that was stopped with a checkpoint in `--out`
+(`python -m amf_jax.train resume=RUN_DIR`, its log appended to), starts those with none
+afresh, and skips those that finished.
 Each run directory gets `wall.json`: the exact command, device, start and end times, wall
 seconds, whether it finished, and how many runs shared the device; a resumed run's lists each
 of its segments, and its `wall_s` is their sum.
