@@ -658,6 +658,27 @@ OOM_FIX = (
 )
 
 
+def oom_fix(environ=os.environ) -> str:
+    """The advice for an out-of-device-memory error. With JAX's default preallocation it is
+    `OOM_FIX`. Where this process's share of the GPU is already set (`experiments.py
+    --parallel N` sets 0.9 / N), the program itself is larger than that share, and the same
+    advice would only repeat what was done."""
+    fraction = environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION")
+    no_prealloc = environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() == "false"
+    if fraction is None and not no_prealloc:
+        return OOM_FIX
+    share = (
+        "XLA_PYTHON_CLIENT_PREALLOCATE=false"
+        if no_prealloc
+        else f"XLA_PYTHON_CLIENT_MEM_FRACTION={fraction}"
+    )
+    return (
+        f"this process's share of the GPU is already set ({share}) and the run needs more: "
+        "give it a larger share (fewer runs on the GPU), or fewer seeds (num_seeds) or a "
+        "smaller replay_capacity (each seed's replay buffer is on the GPU)"
+    )
+
+
 def usage(config_dir: Path | None = None) -> str:
     """The `--help` text: the groups with their choices and defaults, and the main keys."""
     config_dir = Path(config_dir or CONFIG_DIR)
@@ -746,7 +767,7 @@ DISK_FULL_FIX = (
 )
 
 
-def _resource_line(err: BaseException, oom_fix: str) -> str:
+def _resource_line(err: BaseException, advice: str) -> str:
     """One line for a RESOURCE_EXHAUSTED error: a full disk (orbax's checkpoint writer reports
     ENOSPC as RESOURCE_EXHAUSTED too) or out of device memory."""
     text = str(err)
@@ -755,7 +776,7 @@ def _resource_line(err: BaseException, oom_fix: str) -> str:
         path = f" writing {where.group(1)}" if where else ""
         return f"amf_jax.train: out of disk space{path}: {DISK_FULL_FIX}"
     first = text.strip().splitlines()[0][:160]
-    return f"amf_jax.train: out of device memory ({first}). {oom_fix}"
+    return f"amf_jax.train: out of device memory ({first}). {advice}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -798,7 +819,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:
         if not _is_oom(err):
             raise
-        print(_resource_line(err, OOM_FIX), file=sys.stderr)
+        print(_resource_line(err, oom_fix()), file=sys.stderr)
         return 2
     return 0
 

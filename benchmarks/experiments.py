@@ -451,6 +451,15 @@ METRICS_GZ = "metrics.jsonl.gz"  # amf_jax.plot.METRICS_GZ (not imported: jax ta
 
 
 SWEEP_FILE = "sweep.json"  # amf_jax.sweep.SWEEP_FILE (not imported: jax takes seconds)
+# amf_jax.config.HOST_KEYS, likewise: how a run is kept and shown, not what it computes.
+HOST_KEYS = (
+    "run_dir",
+    "resume",
+    "checkpoint_every",
+    "checkpoint_minutes",
+    "keep_checkpoints",
+    "progress",
+)
 
 
 def _thin(text: str, every: int) -> str:
@@ -466,25 +475,38 @@ def _thin(text: str, every: int) -> str:
     return "".join(json.dumps(r) + "\n" for r in rows)
 
 
+def _dir_files(run_dir: Path):
+    """(file name, text) of the files to import from one run directory: those of IMPORTED,
+    and an imported run's `metrics.jsonl.gz` as its metrics.jsonl where there is no plain one
+    (`_thin` keeps every row it kept before, so importing an imported run changes nothing)."""
+    for name in IMPORTED:
+        path = run_dir / name
+        if path.is_file():
+            yield name, path.read_text()
+        elif name == "metrics.jsonl" and (run_dir / METRICS_GZ).is_file():
+            yield name, gzip.decompress((run_dir / METRICS_GZ).read_bytes()).decode()
+
+
 def _run_files(source: Path):
     """(run name, file name, text) of the files to import: from a tar made by `pack`
     (`parent/run/file`), or from a directory of run directories (`source/run/file`), there
     only runs that have ended (with a `wall.json`), not those still going; a run directory
-    itself (one that holds a `metrics.jsonl` and a `wall.json`) is imported as that run."""
-    if source.is_dir() and (source / "wall.json").exists() and (source / "metrics.jsonl").exists():
-        for name in IMPORTED:
-            if (source / name).is_file():
-                yield source.name, name, (source / name).read_text()
+    itself (one that holds a `wall.json` and a `metrics.jsonl` or, imported before, a
+    `metrics.jsonl.gz`) is imported as that run."""
+    has_metrics = any((source / name).exists() for name in ("metrics.jsonl", METRICS_GZ))
+    if source.is_dir() and (source / "wall.json").exists() and has_metrics:
+        for name, text in _dir_files(source):
+            yield source.name, name, text
         return
     if source.is_dir():
-        for path in sorted(source.glob("*/*")):
-            if path.name in IMPORTED and path.is_file() and (path.parent / "wall.json").exists():
-                yield path.parent.name, path.name, path.read_text()
+        for run_dir in sorted(p.parent for p in source.glob("*/wall.json")):
+            for name, text in _dir_files(run_dir):
+                yield run_dir.name, name, text
         # A sweep's variants, `source/sweep/<i>/file`, once the sweep has ended.
-        for path in sorted(source.glob("*/*/*")):
-            sweep = path.parent.parent
-            if path.name in IMPORTED and (sweep / "wall.json").exists():
-                yield f"{sweep.name}/{path.parent.name}", path.name, path.read_text()
+        for variant in sorted(p for p in source.glob("*/*") if p.is_dir()):
+            if (variant.parent / "wall.json").exists():
+                for name, text in _dir_files(variant):
+                    yield f"{variant.parent.name}/{variant.name}", name, text
         for path in sorted(source.glob(f"*/{SWEEP_FILE}")):
             if (path.parent / "wall.json").exists():
                 yield path.parent.name, path.name, path.read_text()
@@ -592,7 +614,8 @@ def _join_halves(files: list) -> list:
     both halves' metrics rows (each row names its seed), the config of ten seeds from the
     first seed on, run_info's starts of both, and a wall.json of the two halves side by side
     (wall time the longer one's, `halves` both records). ValueError where a half comes without
-    its other half or the two differ in more than their seeds."""
+    its other half or the two differ in more than their seeds and host-loop keys (HOST_KEYS:
+    checkpoint_every and the like; the first half's are kept)."""
     import yaml  # here only: a dependency of the trainer's config, not of this script
 
     by_whole: dict[str, dict[int, dict[str, str]]] = {}
@@ -613,7 +636,7 @@ def _join_halves(files: list) -> list:
                 raise ValueError(f"{whole}: a half without its {need}")
         ca, cb = yaml.safe_load(a["config.yaml"]), yaml.safe_load(b["config.yaml"])
         differ = sorted(
-            k for k in {*ca, *cb} - {"seed", "num_seeds", "run_dir"} if ca.get(k) != cb.get(k)
+            k for k in {*ca, *cb} - {"seed", "num_seeds", *HOST_KEYS} if ca.get(k) != cb.get(k)
         )
         if differ or cb["seed"] != ca["seed"] + ca["num_seeds"]:
             raise ValueError(f"{whole}: the halves differ in {differ or ['seed']}")

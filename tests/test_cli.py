@@ -178,16 +178,38 @@ def _line_when_train_raises(monkeypatch, capsys, error: Exception) -> str:
     return _one_line(err)
 
 
+OOM = RuntimeError(
+    "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 61203283968 bytes.\n"
+    "BufferAssignment OOM Debugging.\n..."
+)
+
+
 def test_out_of_device_memory_is_one_line_with_the_fix(monkeypatch, capsys):
-    oom = RuntimeError(
-        "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 61203283968 bytes.\n"
-        "BufferAssignment OOM Debugging.\n..."
-    )
-    line = _line_when_train_raises(monkeypatch, capsys, oom)
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_PREALLOCATE", raising=False)
+    line = _line_when_train_raises(monkeypatch, capsys, OOM)
     assert line.startswith("amf_jax.train: out of device memory (RESOURCE_EXHAUSTED: Out of")
     assert (
-        "XLA_PYTHON_CLIENT_MEM_FRACTION=" in line and "XLA_PYTHON_CLIENT_PREALLOCATE=false" in line
+        "XLA_PYTHON_CLIENT_MEM_FRACTION=0.4" in line
+        and "XLA_PYTHON_CLIENT_PREALLOCATE=false" in line
     )
+
+
+def test_out_of_device_memory_with_the_share_already_set_names_it_and_not_the_same_fix(
+    monkeypatch, capsys
+):
+    # What a buffer-keeping Humanoid run hit with `experiments.py --parallel 8` on one H200
+    # (its 20.7 GiB program against a share of 0.9 / 8 of the card).
+    monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.113")
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_PREALLOCATE", raising=False)
+    line = _line_when_train_raises(monkeypatch, capsys, OOM)
+    assert line.startswith("amf_jax.train: out of device memory (RESOURCE_EXHAUSTED: Out of")
+    assert "already set (XLA_PYTHON_CLIENT_MEM_FRACTION=0.113)" in line
+    assert "num_seeds" in line and "replay_capacity" in line and "=0.4" not in line
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION")
+    monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    line = _line_when_train_raises(monkeypatch, capsys, OOM)
+    assert "already set (XLA_PYTHON_CLIENT_PREALLOCATE=false)" in line
 
 
 def test_a_full_disk_while_checkpointing_is_not_called_out_of_device_memory(monkeypatch, capsys):

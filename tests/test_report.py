@@ -113,6 +113,33 @@ def test_import_of_a_run_directory_itself_and_of_nothing(tmp_path, capsys):
     assert "no such path" in capsys.readouterr().err
 
 
+def test_an_imported_run_imports_again_unchanged(tmp_path):
+    """A run directory already imported (its rows thinned into metrics.jsonl.gz, no plain
+    metrics.jsonl), as itself or in a directory of runs, imports to the same bytes: `_thin`
+    keeps every row it kept before, so a run thinned on the device travels as it is."""
+    run = tmp_path / "src" / "h_amf_3m"
+    run.mkdir(parents=True)
+    rows = [{"seed": s, "iteration": it} for it in range(1, 20) for s in (0, 1)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (run / "wall.json").write_text('{"finished": true}')
+    (run / "config.yaml").write_text("seed: 0\n")
+    (first,) = experiments.import_runs(run, tmp_path / "once", every=8)
+    gz = (first / "metrics.jsonl.gz").read_bytes()
+    kept = [json.loads(line) for line in gzip.decompress(gz).decode().splitlines()]
+    assert [r["iteration"] for r in kept] == [1, 1, 8, 8, 16, 16, 19, 19]
+    (again,) = experiments.import_runs(first, tmp_path / "twice", every=8)
+    (whole,) = experiments.import_runs(tmp_path / "once", tmp_path / "thrice", every=8)
+    for run_dir in (again, whole):
+        assert run_dir.name == "h_amf_3m"
+        assert sorted(p.name for p in run_dir.iterdir()) == sorted(p.name for p in first.iterdir())
+        for path in first.iterdir():
+            assert (run_dir / path.name).read_bytes() == path.read_bytes()
+    # A coarser thinning of the imported rows still keeps each seed's first and last.
+    (coarse,) = experiments.import_runs(first, tmp_path / "coarse", every=16)
+    text = gzip.decompress((coarse / "metrics.jsonl.gz").read_bytes()).decode()
+    assert [json.loads(line)["iteration"] for line in text.splitlines()] == [1, 1, 16, 16, 19, 19]
+
+
 @pytest.mark.parametrize("source", ["tar", "dir"])
 def test_import_thins_rows_but_keeps_each_seeds_first_and_last(tmp_path, source):
     rows = [
@@ -197,8 +224,9 @@ def test_seed_halves_import_as_the_run_of_ten_seeds(tmp_path, capsys):
 
     src = tmp_path / "src"
     finals = [[10.0, 11.0, 12.0, 13.0, 14.0], [20.0, 21.0, 22.0, 23.0, 24.0]]
-    for lo, f in zip((0, 5), finals, strict=True):
-        _half(src / f"halfcheetah_amf_1m_seeds{lo}-{lo + 4}", lo, f, 3000)
+    # The halves may differ in host-loop keys (a resume with another checkpoint_every).
+    for lo, f, every in zip((0, 5), finals, (32, 64), strict=True):
+        _half(src / f"halfcheetah_amf_1m_seeds{lo}-{lo + 4}", lo, f, 3000, checkpoint_every=every)
     out = tmp_path / "out"
     assert experiments.main(["--import", str(src), "--out", str(out), "--thin", "1"]) == 0
     assert [p.name for p in out.iterdir()] == ["halfcheetah_amf_1m"]
@@ -206,6 +234,7 @@ def test_seed_halves_import_as_the_run_of_ten_seeds(tmp_path, capsys):
     config, rows = plot.load_run(run)
     assert (config["seed"], config["num_seeds"]) == (0, 10)
     assert config["run_dir"] == "/tmp/cpu/halfcheetah_amf_1m"
+    assert config["checkpoint_every"] == 32  # the first half's
     np.testing.assert_array_equal(report.returns_at(rows), finals[0] + finals[1])
     assert sorted(rows) == list(range(10))
     wall = json.loads((run / "wall.json").read_text())
@@ -225,6 +254,13 @@ def test_seed_halves_import_as_the_run_of_ten_seeds(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and says in err, err
         assert not (tmp_path / "o").exists()
+
+
+def test_experiments_host_keys_are_the_configs():
+    # experiments.py keeps its own copy (it does not import jax); the halves' join reads it.
+    from amf_jax import config as config_lib
+
+    assert experiments.HOST_KEYS == config_lib.HOST_KEYS
 
 
 def test_experiment_overrides_replace_keys_of_the_same_name():

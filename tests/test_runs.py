@@ -136,12 +136,11 @@ def test_num_seeds_trains_each_seed_as_its_own_run(reference, tmp_path):
     want, want1 = _rows(reference), _rows(one)
     assert {r["seed"] for r in want1} == {1}
     for key in ("episode_return", "amf/alpha", "ppo/value_loss", "model/nll"):
-        ref = np.array([r[key] for r in want], dtype=float)
+        ref, ref1 = (np.array([r[key] for r in one_run], dtype=float) for one_run in (want, want1))
         rtol, atol = CLOSE[key]
-        for lane, single in ((seed0, want), (seed1, want1)):
+        for lane, single in ((seed0, ref), (seed1, ref1)):
             got = np.array([r[key] for r in lane], dtype=float)
-            ref_lane = np.array([r[key] for r in single], dtype=float)
-            np.testing.assert_allclose(got, ref_lane, rtol=rtol, atol=atol, err_msg=key)
+            np.testing.assert_allclose(got, single, rtol=rtol, atol=atol, err_msg=key)
         assert not np.allclose([r[key] for r in seed1], ref, rtol=rtol, atol=atol), key
 
 
