@@ -413,6 +413,21 @@ def _behaviour_cells(rows_by_seed: dict) -> list[str]:
     return cells
 
 
+def device_cell(wall: dict) -> str:
+    """The `device (runs sharing it)` cell of a run's wall.json, over all its segments (a
+    resumed run's `segments`; both records of a run joined from seed halves): each device
+    once, and the number of runs that shared it, as a range where the segments differ
+    (`NVIDIA H200 (2–8)`), not only the last segment's."""
+    records = wall.get("halves") or [wall]
+    segments = [seg for r in records for seg in (r.get("segments") or [r])]
+    devices = sorted({str(seg["device"]) for seg in segments if seg.get("device")})
+    shares = sorted({seg["parallel"] for seg in segments if seg.get("parallel")})
+    devices = devices or [str(wall.get("device", "?"))]
+    shares = shares or [wall.get("parallel", 1)]
+    share = str(shares[0]) if len(shares) == 1 else f"{shares[0]}–{shares[-1]}"
+    return f"{' / '.join(devices)} ({share})"
+
+
 def _wall(run_dir: Path) -> dict:
     """wall.json; without one (a command cut at its time limit), the devices of run_info.json."""
     path = run_dir / "wall.json"
@@ -485,7 +500,7 @@ def section_table(names: list[str], reference: str | None, runs: Path) -> str:
             when = "≥ " + when
         if wall and not wall.get("finished", True):
             when += " (stopped)"
-        dev = f"{wall.get('device', '?')} ({wall.get('parallel', 1)})"
+        dev = device_cell(wall)
         cells = [
             f"`{name}`",
             _method(config),

@@ -491,6 +491,23 @@ def test_wall_cell_is_a_lower_bound_when_a_segments_time_is_unknown(tmp_path):
     assert " 595 s " in row and "≥" not in row
 
 
+def test_device_cell_spans_every_segment_and_both_halves():
+    one = {"device": "cpu", "parallel": 1}
+    assert report.device_cell(one) == "cpu (1)"
+    assert report.device_cell({}) == "? (1)"
+    # humanoid_disagreement_1m: 8 started beside it, then 3, then 2 (the last segment's).
+    segments = [{"device": "NVIDIA H200", "parallel": n} for n in (8, 3, 2)]
+    wall = {"device": "NVIDIA H200", "parallel": 2, "segments": segments}
+    assert report.device_cell(wall) == "NVIDIA H200 (2–8)"
+    # A segment whose orchestrator was killed is listed with nothing known.
+    lost = {"device": None, "parallel": None}
+    assert report.device_cell({**wall, "segments": [lost, *segments[1:]]}) == "NVIDIA H200 (2–3)"
+    halves = [{"device": "cpu", "parallel": 2}, {"device": "cpu", "parallel": 2, "segments": []}]
+    assert report.device_cell({"device": "cpu", "parallel": 2, "halves": halves}) == "cpu (2)"
+    mixed = [{"device": "cpu", "parallel": 1}, {"device": "NVIDIA H100", "parallel": 3}]
+    assert report.device_cell({"segments": mixed}) == "NVIDIA H100 / cpu (1–3)"
+
+
 def test_behaviour_columns_from_the_last_rows(tmp_path):
     run = _run(tmp_path / "runs" / "h_amf", "amf", [10.0, 12.0], 2000)
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
