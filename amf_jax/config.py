@@ -165,9 +165,12 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "replay_capacity",
         "log_every",
         "checkpoint_every",
-        "keep_checkpoints",
     ):
         _positive(key, getattr(cfg, key))
+    if cfg.keep_checkpoints < 0:
+        raise ConfigError(
+            "keep_checkpoints", f"must be >= 0 (0: none written), got {cfg.keep_checkpoints}"
+        )
     for key in ("episode_length",):
         _positive(f"env.{key}", getattr(cfg.env, key))
     if cfg.num_envs % cfg.num_devices:

@@ -307,6 +307,11 @@ def run(argv: list[str], verbose: bool = True, stop_after: int | None = None) ->
         plan_, first_argv = _resume_plan(argv)
     else:
         plan_, first_argv = plan(argv), argv
+    if plan_.configs[0].keep_checkpoints == 0:  # host keys: the same in every variant
+        raise config_lib.ConfigError(
+            "keep_checkpoints", "must be >= 1 in a sweep (its programs resume from checkpoints)"
+        )
+    if not resuming:
         for cfg in plan_.configs:  # every variant's config.yaml at once: a resume reads them
             _write_config(cfg)
     run_dir = plan_.run_dir

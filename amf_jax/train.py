@@ -560,7 +560,8 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
             + (f" (resumed at iteration {done})" if resume_step is not None else "")
         )
         show.begin()
-        mngr = checkpoint.manager(run_dir, cfg.keep_checkpoints)
+        # keep_checkpoints=0: none at all (a state too large to save, e.g. Humanoid's replay).
+        mngr = checkpoint.manager(run_dir, cfg.keep_checkpoints) if cfg.keep_checkpoints else None
         writer = log_lib.JsonlWriter(str(metrics_path))
         board = log_lib.TensorBoardWriter(str(run_dir / "tb"), seeds, purge)
         return _host_loop(cfg, compiled, state, done, compile_s, show, mngr, writer, board)
@@ -596,7 +597,8 @@ def _host_loop(cfg, compiled, state, done, compile_s, show, mngr, writer, board)
                 board.write(row)
             bad = _first_nonfinite_row(rows)
             due = _checkpoint_due(cfg, since, time.monotonic() - last_save)
-            if bad is None and (due or done >= total or signals.received is not None):
+            save = due or done >= total or signals.received is not None
+            if bad is None and save and mngr is not None:
                 bad = _save(mngr, state, done, saved)
                 if bad is None:
                     saved, since, last_save = done, 0, time.monotonic()
@@ -608,10 +610,16 @@ def _host_loop(cfg, compiled, state, done, compile_s, show, mngr, writer, board)
             if done == poison:
                 state = _poison(state)
         if signals.received is not None and done < total:
+            name = signal.Signals(signals.received).name
+            if mngr is None:
+                raise Interrupted(
+                    signals.received,
+                    f"{name}: no checkpoint (keep_checkpoints=0); the rows of iterations up "
+                    f"to {done} are in {run_dir / 'metrics.jsonl'}, a new run starts afresh",
+                )
             if saved != done:
                 _save(mngr, state, done, saved)
                 saved = done
-            name = signal.Signals(signals.received).name
             raise Interrupted(
                 signals.received,
                 f"{name}: checkpoint at iteration {saved} in {run_dir}; continue with "

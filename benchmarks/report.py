@@ -413,16 +413,26 @@ def _behaviour_cells(rows_by_seed: dict) -> list[str]:
     return cells
 
 
+def _segments(wall: dict) -> list[dict]:
+    """The records of a wall.json's segments: a resumed run's `segments`, over both records
+    of a run joined from seed halves; the record itself where it has none."""
+    records = wall.get("halves") or [wall]
+    return [seg for r in records for seg in (r.get("segments") or [r])]
+
+
+def wall_devices(wall: dict) -> list[str]:
+    """Every device a run's segments ran on, sorted, each once (`?` where none is named)."""
+    devices = sorted({str(seg["device"]) for seg in _segments(wall) if seg.get("device")})
+    return devices or [str(wall.get("device", "?"))]
+
+
 def device_cell(wall: dict) -> str:
     """The `device (runs sharing it)` cell of a run's wall.json, over all its segments (a
     resumed run's `segments`; both records of a run joined from seed halves): each device
     once, and the number of runs that shared it, as a range where the segments differ
     (`NVIDIA H200 (2–8)`), not only the last segment's."""
-    records = wall.get("halves") or [wall]
-    segments = [seg for r in records for seg in (r.get("segments") or [r])]
-    devices = sorted({str(seg["device"]) for seg in segments if seg.get("device")})
-    shares = sorted({seg["parallel"] for seg in segments if seg.get("parallel")})
-    devices = devices or [str(wall.get("device", "?"))]
+    shares = sorted({seg["parallel"] for seg in _segments(wall) if seg.get("parallel")})
+    devices = wall_devices(wall)
     shares = shares or [wall.get("parallel", 1)]
     share = str(shares[0]) if len(shares) == 1 else f"{shares[0]}–{shares[-1]}"
     return f"{' / '.join(devices)} ({share})"
@@ -604,7 +614,9 @@ def _verdict(wins: int, total: int) -> str:
 
 
 def _devices(runs: Path, names: list[str]) -> set[str]:
-    return {str(_wall(runs / n).get("device", "?")).split(" (")[0] for n in names}
+    """The platforms of runs: every device of each one's segments (a run resumed elsewhere
+    counts both), without a note such as ` (no wall.json)`."""
+    return {d.split(" (")[0] for n in names for d in wall_devices(_wall(runs / n))}
 
 
 def claims_table(runs: Path) -> str:

@@ -22,7 +22,7 @@ log_every: 5                 # iterations per chunk (the warm-up's and the run's
 resume: ""                   # a run directory: continue it from its latest checkpoint
 checkpoint_every: 1          # at least this many chunks between checkpoints ...
 checkpoint_minutes: 5        # ... and this many minutes (0: every checkpoint_every chunks)
-keep_checkpoints: 3          # the newest N checkpoints are kept
+keep_checkpoints: 3          # the newest N checkpoints are kept (0: none written at all)
 progress: auto               # auto (a bar on a terminal, plain lines otherwise) | bar | lines | off
 
 ppo:                         # App. D

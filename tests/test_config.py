@@ -82,6 +82,7 @@ def test_paper_defaults_are_app_d():
         (["ppo.hidden=[64,x]"], "ppo.hidden[1]", "expected an integer"),
         (["env.name=[1]"], "env.name", "expected a string"),
         (["checkpoint_every=0"], "checkpoint_every", "> 0"),
+        (["keep_checkpoints=-1"], "keep_checkpoints", ">= 0 (0: none written)"),
         (["progress=fancy"], "progress", "allowed: auto, bar, lines, off"),
     ],
 )

@@ -508,6 +508,26 @@ def test_device_cell_spans_every_segment_and_both_halves():
     assert report.device_cell({"segments": mixed}) == "NVIDIA H100 / cpu (1–3)"
 
 
+def test_platforms_of_the_claims_table_count_every_segment(tmp_path):
+    # The claims table's platform check reads the same segments as the device column: a run
+    # resumed on another device is on two platforms, not on its last segment's alone.
+    mixed = [{"device": "cpu", "parallel": 1}, {"device": "NVIDIA H100", "parallel": 3}]
+    walls = {
+        "a": {"device": "NVIDIA H100", "parallel": 3, "segments": mixed},
+        "b": {"device": "cpu", "parallel": 2},
+    }
+    for name, wall in walls.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "wall.json").write_text(json.dumps(wall))
+    assert report._devices(tmp_path, ["a"]) == {"cpu", "NVIDIA H100"}
+    assert report._devices(tmp_path, ["b"]) == {"cpu"}
+    # Without wall.json: run_info.json's devices, without the note the table cell carries.
+    (tmp_path / "c").mkdir()
+    starts = {"starts": [{"devices": ["cuda:0 NVIDIA H200"]}]}
+    (tmp_path / "c" / "run_info.json").write_text(json.dumps(starts))
+    assert report._devices(tmp_path, ["c"]) == {"cuda:0 NVIDIA H200"}
+
+
 def test_behaviour_columns_from_the_last_rows(tmp_path):
     run = _run(tmp_path / "runs" / "h_amf", "amf", [10.0, 12.0], 2000)
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]

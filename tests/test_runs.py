@@ -180,6 +180,25 @@ def test_interrupted_then_resumed_run_writes_the_uninterrupted_rows(
 
 
 @pytest.mark.slow
+def test_keep_checkpoints_0_writes_the_same_rows_and_no_checkpoint(reference, tmp_path):
+    # For a state too large to save (Humanoid's 10-seed replay is ≈ 22 GB): not at the end,
+    # not on a signal, which then stops the run with its rows and says nothing resumes it.
+    run_dir = tmp_path / "run"
+    proc = _cli(*ARGS, "keep_checkpoints=0", f"run_dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert _without_wall_clock(_rows(run_dir)) == _without_wall_clock(_rows(reference))
+    assert not (run_dir / "checkpoints").exists()
+    stopped = tmp_path / "stopped"
+    code, err = _interrupt(stopped, signal.SIGTERM, 8, "keep_checkpoints=0")
+    assert code == 143, err[-3000:]
+    assert "SIGTERM: no checkpoint (keep_checkpoints=0)" in err and "resume=" not in err
+    assert not (stopped / "checkpoints").exists()
+    rows = _rows(stopped)
+    assert 8 <= rows[-1]["iteration"] < TOTAL
+    assert _without_wall_clock(rows) == _without_wall_clock(_rows(reference))[: len(rows)]
+
+
+@pytest.mark.slow
 def test_chunks_of_another_length_write_the_same_rows(reference, tmp_path):
     # log_every=3: chunks of 2 (the warm-up), 13 x 3 and a last one of 1, one compiled
     # program for all sizes, against the reference's 21 chunks of 2: the same rows, bit for bit.

@@ -88,6 +88,7 @@ def test_substitute_replaces_nested_fields_only():
         (["env.beta=0.1,,0.2"], "env.beta", "empty item"),
         (["method.meta_lr=null,0.01"], "method.meta_lr", "a number in every variant"),
         (["env.beta=0.1,0.2", "env.beta=0.3,0.4"], "env.beta", "given twice"),
+        (["env.beta=0.1,0.2", "keep_checkpoints=0"], "keep_checkpoints", "in a sweep"),
     ],
 )
 def test_bad_sweep_is_one_line_naming_the_key_and_exit_2(args, key, words, tmp_path, capsys):
