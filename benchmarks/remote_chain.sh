@@ -9,6 +9,10 @@
 # `python benchmarks/experiments.py --import r.tar.gz --out benchmarks/results/runs`. A second
 # call within the machine's warm window (30 s) waits on the same runs.
 #   RUNS="sens_hopper_amf sens_hopper_surprise" DEADLINE=1000 LIMIT=555 bash benchmarks/remote_chain.sh scaling
+# OVERRIDE (space-separated key=value) goes to every run, e.g. Humanoid's buffer-keeping runs,
+# whose ≈ 22 GB checkpoints three at a time do not fit the machine's disk:
+#   RUNS="humanoid_amf_1m humanoid_surprise_1m humanoid_hashing_1m" PAR=3 DEADLINE=1500 \
+#     OVERRIDE=keep_checkpoints=0 LIMIT=555 bash benchmarks/remote_chain.sh
 set -u
 export PYTHONUNBUFFERED=1
 SNAP=$PWD/.snap  # the frozen copy: later calls run the code of the first
@@ -27,7 +31,7 @@ fi
 cp /tmp/sweep_scaling_gpu.json /tmp/scaling_log.txt $OUT/ 2>/dev/null
 if [ -n "${RUNS:-}" ] && [ ! -e /tmp/r/started ]; then
   mkdir -p /tmp/r; touch /tmp/r/started
-  setsid nohup python benchmarks/experiments.py $RUNS --out /tmp/r/runs --parallel ${PAR:-2} --deadline ${DEADLINE:-1000} --grace 40 > /tmp/r/orch.log 2>&1 < /dev/null &
+  setsid nohup python benchmarks/experiments.py $RUNS --out /tmp/r/runs --parallel ${PAR:-2} --deadline ${DEADLINE:-1000} --grace 40 ${OVERRIDE:+--override $OVERRIDE} > /tmp/r/orch.log 2>&1 < /dev/null &
   sleep 3
 fi
 while [ $((SECONDS-T0)) -lt $LIMIT ] && pgrep -f benchmarks/experiments.py > /dev/null; do sleep 5; done
