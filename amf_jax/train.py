@@ -482,7 +482,8 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
     version, git commit, devices), `metrics.jsonl` (one row per training iteration and seed),
     TensorBoard events under `tb/`, and orbax checkpoints under `checkpoints/`: at the first
     chunk boundary after both `checkpoint_every` chunks and `checkpoint_minutes` of wall time
-    (default 1 chunk and 5 minutes: about every 5 minutes), at the end and on a signal. Chunks
+    (default 1 chunk and 5 minutes: about every 5 minutes), at the end and on a signal (none
+    at all with keep_checkpoints=0; a signal then stops the run with nothing to resume). Chunks
     (`log_every` iterations, the last of the warm-up and of the run possibly shorter) are
     calls of one compiled program; the host syncs only between chunks, where it also checks
     for NaN/Inf (NonFiniteError, nothing saved) and for SIGINT/SIGTERM (a checkpoint, then
