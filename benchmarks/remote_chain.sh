@@ -10,7 +10,7 @@
 # call within the machine's warm window (30 s) waits on the same runs.
 #   RUNS="sens_hopper_amf sens_hopper_surprise" DEADLINE=1000 LIMIT=555 bash benchmarks/remote_chain.sh scaling
 # OVERRIDE (space-separated key=value) goes to every run, e.g. Humanoid's buffer-keeping runs,
-# whose ≈ 22 GB checkpoints three at a time do not fit the machine's disk:
+# whose 20.7 GiB checkpoints, three at a time, would fill the machine's 64 GiB disk:
 #   RUNS="humanoid_amf_1m humanoid_surprise_1m humanoid_hashing_1m" PAR=3 DEADLINE=1500 \
 #     OVERRIDE=keep_checkpoints=0 LIMIT=555 bash benchmarks/remote_chain.sh
 set -u

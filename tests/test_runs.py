@@ -181,7 +181,7 @@ def test_interrupted_then_resumed_run_writes_the_uninterrupted_rows(
 
 @pytest.mark.slow
 def test_keep_checkpoints_0_writes_the_same_rows_and_no_checkpoint(reference, tmp_path):
-    # For a state too large to save (Humanoid's 10-seed replay is ≈ 22 GB): not at the end,
+    # For a state too large to save (Humanoid's 10-seed replay is 20.7 GiB): not at the end,
     # not on a signal, which then stops the run with its rows and says nothing resumes it.
     run_dir = tmp_path / "run"
     proc = _cli(*ARGS, "keep_checkpoints=0", f"run_dir={run_dir}")
