@@ -487,10 +487,20 @@ def _dir_files(run_dir: Path):
             yield name, gzip.decompress((run_dir / METRICS_GZ).read_bytes()).decode()
 
 
+def _sweep_ended(sweep_dir: Path) -> bool:
+    """Whether a sweep's directory is one to import: it has ended (its wall.json, written when
+    its program stops), or it was imported before (a sweep.json and gzipped variant metrics;
+    one imported from its parts has no wall.json of its own, only its variants do)."""
+    if (sweep_dir / "wall.json").exists():
+        return True
+    return (sweep_dir / SWEEP_FILE).exists() and any(sweep_dir.glob(f"*/{METRICS_GZ}"))
+
+
 def _run_files(source: Path):
     """(run name, file name, text) of the files to import: from a tar made by `pack`
     (`parent/run/file`), or from a directory of run directories (`source/run/file`), there
-    only runs that have ended (with a `wall.json`), not those still going; a run directory
+    only runs that have ended (with a `wall.json`), not those still going, and sweeps that
+    `_sweep_ended` lets through; a run directory
     itself (one that holds a `wall.json` and a `metrics.jsonl` or, imported before, a
     `metrics.jsonl.gz`) is imported as that run."""
     has_metrics = any((source / name).exists() for name in ("metrics.jsonl", METRICS_GZ))
@@ -504,11 +514,11 @@ def _run_files(source: Path):
                 yield run_dir.name, name, text
         # A sweep's variants, `source/sweep/<i>/file`, once the sweep has ended.
         for variant in sorted(p for p in source.glob("*/*") if p.is_dir()):
-            if (variant.parent / "wall.json").exists():
+            if _sweep_ended(variant.parent):
                 for name, text in _dir_files(variant):
                     yield f"{variant.parent.name}/{variant.name}", name, text
         for path in sorted(source.glob(f"*/{SWEEP_FILE}")):
-            if (path.parent / "wall.json").exists():
+            if _sweep_ended(path.parent):
                 yield path.parent.name, path.name, path.read_text()
         return
     with tarfile.open(source) as tar:
@@ -581,7 +591,7 @@ def _route_parts(files: list, dest: Path) -> list:
             )
         return records[sweep]
 
-    whole = {run for run, name, _ in files if name == SWEEP_FILE and run in SENSITIVITY}
+    whole = {run: text for run, name, text in files if name == SWEEP_FILE and run in SENSITIVITY}
     for run, name, text in files:
         if name == SWEEP_FILE and run in SENSITIVITY_PARTS:
             sweep = SENSITIVITY_PARTS[run][0]
@@ -591,9 +601,9 @@ def _route_parts(files: list, dest: Path) -> list:
     parted = {run.partition("/")[0] for run, _, _ in files} & set(SENSITIVITY_PARTS)
     if missing := sorted(parted - {run for run, name, _ in files if name == SWEEP_FILE}):
         raise ValueError(f"{missing[0]}: a part without its {SWEEP_FILE}")
-    for sweep in whole:  # a whole sweep over one made of parts
+    for sweep, text in whole.items():  # a whole sweep over one made of parts (not itself)
         path = dest / sweep / SWEEP_FILE
-        if path.exists() and "parts" in json.loads(path.read_text()):
+        if path.exists() and "parts" in json.loads(path.read_text()) and path.read_text() != text:
             raise ValueError(f"{sweep} in {dest} was made of parts; import the whole one elsewhere")
     routed = []
     for run, name, text in files:

@@ -851,6 +851,29 @@ def test_sensitivity_parts_import_into_their_sweep_and_choose_once_all_are_in(tm
     assert (sweep / "sweep.json").read_bytes() == first
 
 
+def test_a_sweep_made_of_parts_imports_again_whole_and_onto_itself(tmp_path):
+    """An imported sweep of parts has no wall.json of its own: importing the directory that
+    holds it (benchmarks/results/runs, say) again copies it whole, byte for byte, and onto
+    itself changes nothing, while a sweep still going (no wall.json, plain metrics) stays out."""
+    src, dest, again = tmp_path / "src", tmp_path / "runs", tmp_path / "again"
+    for beta in (0.002, 0.2):
+        _sens_part(src, beta, np.arange(15.0) + beta)
+    experiments.import_runs(src, dest, every=1)
+    assert not (dest / "sens_hopper_amf" / "wall.json").exists()
+
+    def tree(root):
+        return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+    before = tree(dest)
+    imported = experiments.import_runs(dest, again, every=1)
+    assert sorted(imported) == [again / "sens_hopper_amf" / "0", again / "sens_hopper_amf" / "2"]
+    assert tree(again) == before
+    experiments.import_runs(dest, dest, every=1)
+    assert tree(dest) == before
+    _sens_sweep(tmp_path / "live", "amf", {0.2: np.arange(15.0)})  # going: no wall.json
+    assert experiments.import_runs(tmp_path / "live", tmp_path / "none", every=1) == []
+
+
 def test_a_bad_sensitivity_part_import_writes_nothing(tmp_path, capsys):
     """A part that is not its name's one-β program, a part without its sweep.json, and parts
     mixed with a whole sweep of the same name: one line, exit 2, nothing written."""
