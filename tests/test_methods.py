@@ -189,6 +189,52 @@ def test_simhash_counts_the_whole_warmup_at_the_first_model_phase():
     assert int(hashing.counts_with_batch(state, s[None])[0]) == 21
 
 
+def test_simhash_counts_each_new_transition_once_per_seed_under_vmap():
+    """Two seeds vmapped, each with its own ring buffer (wrapped, capacity 30, not a multiple
+    of the rollout 4) and its own number of new transitions (23 and 3): the counts equal a
+    NumPy count of exactly those slots' SimHash buckets, and the compiled update keeps no
+    buffer-sized temporary (it once hashed the whole buffer at every phase: under vmap the
+    per-seed cond between a window and the whole buffer ran both)."""
+    cfg = _cfg(
+        "hashing", "replay_capacity=30", "num_envs=1", "unroll_length=4", "ppo.minibatch_size=4"
+    )
+    mod = intrinsic.make(cfg, 3, 1)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    states = jax.vmap(mod.init)(keys)
+    inserts, news = np.array([7, 12]), np.array([23, 3])
+    next_obs = np.asarray(jax.random.normal(jax.random.PRNGKey(4), (2, 30, 3)))
+    bufs = replay.ReplayState(
+        obs=jnp.zeros((2, 30, 3)), action=jnp.zeros((2, 30, 1)), next_obs=jnp.asarray(next_obs),
+        insert=jnp.asarray(inserts), size=jnp.full((2,), 30),
+    )  # fmt: skip
+    states = states._replace(last_insert=jnp.asarray((inserts - news) % 30, jnp.int32))
+    stats = running_stats.RunningStats(jnp.ones(()), jnp.full((3,), 0.2), jnp.full((3,), 1.7))
+    update = jax.vmap(mod.update, in_axes=(0, 0, None, None))
+    got, m = update(states, bufs, stats, jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(m["hash/counted"], news)
+    np.testing.assert_array_equal(got.last_insert, inserts)
+    for seed in range(2):
+        st = jax.tree.map(lambda a, i=seed: np.asarray(a[i]), states)
+        slots = (inserts[seed] - 1 - np.arange(news[seed])) % 30
+        x = np.clip((next_obs[seed, slots] - 0.2) / np.sqrt(1.7), -10, 10)
+        bits = (x @ st.projection.T > 0).astype(np.int64)
+        bucket = (bits @ st.multipliers.T.astype(np.int64)) % st.counts.shape[1]
+        want = np.zeros(st.counts.shape, np.int64)
+        for r in range(want.shape[0]):
+            np.add.at(want[r], bucket[:, r], 1)
+        np.testing.assert_array_equal(got.counts[seed], want)
+    # Memory: with a buffer of 20,000 × 64 floats per seed, no temporary near its size.
+    big = intrinsic.make(_cfg("hashing", "replay_capacity=20000"), 64, 1)
+    buf = jax.eval_shape(lambda: jax.vmap(lambda _: replay.init(20000, 64, 1))(jnp.arange(2)))
+    st = jax.eval_shape(jax.vmap(big.init), keys)
+    compiled = jax.jit(jax.vmap(big.update, in_axes=(0, 0, None, None))).lower(
+        st, buf, _unit_stats(64), jax.random.PRNGKey(0)
+    ).compile()
+    buffer_bytes = 2 * 20000 * 64 * 4
+    temp = compiled.memory_analysis().temp_size_in_bytes
+    assert temp < buffer_bytes / 4, (temp, buffer_bytes)
+
+
 def test_disagreement_is_zero_for_identical_models_and_the_variance_otherwise():
     mod = intrinsic.make(_cfg("disagreement"), 3, 2)
     state = mod.init(jax.random.PRNGKey(0))

@@ -12,10 +12,14 @@ normalises and β (Table 1) weighs it.
 The counts are committed in the model phase: every transition pushed into the replay buffer
 since the previous model phase is counted once — the whole warm-up (App. D: hashing is one of
 the methods with a replay buffer, pre-filled by the B = 40 batches of the initial policy)
-at the first training iteration, one rollout afterwards. Decision: the newest transitions are
-counted from a window of one rollout, or from the whole buffer (masked) when more than one
-rollout is new, chosen by `lax.cond`; if exactly `replay_capacity` transitions arrived since
-the last phase none is counted (the ring pointer cannot tell), which the trainer never does.
+at the first training iteration, one rollout afterwards. Decision: the new transitions are
+counted one window of a rollout at a time, ⌈new / L⌉ windows in a loop (41 at the first phase,
+one after it), never the whole buffer at once. Under `jax.vmap` over seeds the per-seed count
+is batched, so a `lax.cond` between a window and the whole buffer became a select of both: the
+whole buffer went through the hash at every phase, and for ten seeds of Humanoid that branch
+alone asked for a 10 GiB copy of next_obs. The counts (integer sums) are the same either way.
+If exactly `replay_capacity` transitions arrived since the last phase none is counted (the ring
+pointer cannot tell), which the trainer never does.
 """
 
 from typing import NamedTuple
@@ -82,17 +86,16 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         capacity = replay_state.obs.shape[0]
         new = (replay_state.insert - state.last_insert) % capacity
 
-        def window(st):
-            t = common.newest(replay_state, rollout)
-            fresh = (jnp.arange(rollout) >= rollout - new).astype(jnp.int32)
-            return add_counts(st, running_stats.normalize(obs_stats, t.next_obs), fresh)
+        def count_window(j, st):
+            # Window j holds the transitions of ages j·L .. (j+1)·L − 1 (age 0 the newest);
+            # those younger than `new` count. Every counted age is below capacity (new is),
+            # so no slot counts twice.
+            age = j * rollout + jnp.arange(rollout)
+            idx = (replay_state.insert - 1 - age) % capacity
+            s = running_stats.normalize(obs_stats, replay_state.next_obs[idx])
+            return add_counts(st, s, (age < new).astype(jnp.int32))
 
-        def whole(st):
-            age = (jnp.arange(capacity) - st.last_insert) % capacity
-            fresh = (age < new).astype(jnp.int32)
-            return add_counts(st, running_stats.normalize(obs_stats, replay_state.next_obs), fresh)
-
-        state = jax.lax.cond(new <= rollout, window, whole, state)
+        state = jax.lax.fori_loop(0, (new + rollout - 1) // rollout, count_window, state)
         state = state._replace(last_insert=replay_state.insert)
         return state, {"hash/counted": new.astype(jnp.float32)}
 
