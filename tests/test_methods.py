@@ -227,9 +227,11 @@ def test_simhash_counts_each_new_transition_once_per_seed_under_vmap():
     big = intrinsic.make(_cfg("hashing", "replay_capacity=20000"), 64, 1)
     buf = jax.eval_shape(lambda: jax.vmap(lambda _: replay.init(20000, 64, 1))(jnp.arange(2)))
     st = jax.eval_shape(jax.vmap(big.init), keys)
-    compiled = jax.jit(jax.vmap(big.update, in_axes=(0, 0, None, None))).lower(
-        st, buf, _unit_stats(64), jax.random.PRNGKey(0)
-    ).compile()
+    compiled = (
+        jax.jit(jax.vmap(big.update, in_axes=(0, 0, None, None)))
+        .lower(st, buf, _unit_stats(64), jax.random.PRNGKey(0))
+        .compile()
+    )
     buffer_bytes = 2 * 20000 * 64 * 4
     temp = compiled.memory_analysis().temp_size_in_bytes
     assert temp < buffer_bytes / 4, (temp, buffer_bytes)
