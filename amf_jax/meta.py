@@ -131,6 +131,34 @@ def _flat(x: jax.Array) -> jax.Array:
     return x.reshape((-1,) + x.shape[2:])
 
 
+NU_FLOOR = 1e-20  # the inner Adam step's least second moment (see _floor_second_moments)
+
+
+def _floor_second_moments(opt_state: Any, grads: Any) -> Any:
+    """The policy's Adam state with NU_FLOOR for each second moment that is exactly 0 where
+    this step's gradient is exactly 0 too.
+
+    Such a moment belongs to a weight that has never had a gradient (fed by an observation
+    entry that never changes, as some of Humanoid's do); its first moment is 0 as well. With
+    its gradient 0 again, the step's √v̂ has an infinite derivative times a zero one, and
+    ∇_α J came out NaN at every minibatch. Raised, that weight's step is still exactly 0 (its
+    first moment and gradient are), and the step's derivative in its gradient is finite: the
+    bias-corrected (1 − β₁) over √v̂ + ε, with √v̂ ≤ 3e-9 against ε = 1e-5. 1e-20 stays a
+    normal float32 through Adam's decay (the smallest normal one would not, and XLA flushes
+    subnormals to 0). Every other moment is kept bit for bit, so every other step is too."""
+
+    def raise_dead(v, g):
+        return jnp.where((v > 0) | (g != 0), v, jnp.asarray(NU_FLOOR, v.dtype))
+
+    def floor(state):
+        if not isinstance(state, optax.ScaleByAdamState):
+            return state
+        return state._replace(nu=jax.tree.map(raise_dead, state.nu, grads))
+
+    is_adam = lambda x: isinstance(x, optax.ScaleByAdamState)  # noqa: E731
+    return jax.tree.map(floor, opt_state, is_leaf=is_adam)
+
+
 def inner_step(
     policy: PolicyState, batch: MetaBatch, idx: jax.Array, advantage: jax.Array, spec: MetaSpec
 ) -> Any:
@@ -145,7 +173,8 @@ def inner_step(
 
     grads = jax.grad(loss)(policy.params)
     if spec.inner == "adam":
-        updates, _ = spec.policy_tx.update(grads, policy.opt_state, policy.params)
+        opt_state = _floor_second_moments(policy.opt_state, grads)
+        updates, _ = spec.policy_tx.update(grads, opt_state, policy.params)
     elif spec.inner == "sgd":
         updates = jax.tree.map(lambda g: -spec.inner_lr * g, grads)
     else:

@@ -17,7 +17,10 @@ def x64():
     jax.config.update("jax_enable_x64", False)
 
 
-def _problem(inner: str, seed: int = 0):
+def _problem(inner: str, seed: int = 0, dead_input: bool = False):
+    """A small meta problem; with `dead_input`, observation 0 is always 0 (as a constant
+    observation is once normalised), so the first layer's weights from it have had exactly
+    zero gradients and Adam's second moments there are exactly 0."""
     t, e, o, a, k = 16, 4, 3, 2, 2
     rng = np.random.default_rng(seed)
     net = networks.make_policy(o, a, (8, 8))
@@ -26,8 +29,12 @@ def _problem(inner: str, seed: int = 0):
     opt_state = tx.init(params)
     for _ in range(3):  # give Adam non-trivial moments, as mid-training
         g = jax.tree.map(lambda p: jnp.asarray(rng.normal(size=p.shape) * 0.1), params)
+        if dead_input:  # the first layer's kernel [o, hidden]: no gradient from input 0
+            g = jax.tree.map(lambda x: x.at[0].set(0.0) if x.shape[:1] == (o,) else x, g)
         _, opt_state = tx.update(g, opt_state, params)
     obs = jnp.asarray(rng.normal(size=(t, e, o)))
+    if dead_input:
+        obs = obs.at[..., 0].set(0.0)
     mean, log_std = net.apply(params, obs)
     action = mean + jnp.exp(log_std) * jnp.asarray(rng.normal(size=(t, e, a)))
     batch = meta.MetaBatch(
@@ -66,6 +73,33 @@ def test_meta_gradient_matches_central_finite_differences(x64, inner, alpha):
     assert np.isfinite(grad)
     assert abs(grad) > 1e-9, "the meta-gradient should not vanish on this problem"
     assert grad == pytest.approx(fd, rel=1e-4, abs=1e-10)
+
+
+@pytest.mark.parametrize("alpha", [0.0, -2.5])
+def test_meta_gradient_through_adam_is_finite_with_an_input_that_never_moves(x64, alpha):
+    """Humanoid's observation has entries that never change, so weights fed by them never get
+    a gradient and the policy's Adam holds second moments of exactly 0 there. The inner Adam
+    step's √v̂ then has an infinite derivative times a zero one: ∇_α J was NaN at every
+    minibatch and `meta/skipped` counted all 320 of each iteration (humanoid_amf_1m, before
+    the mend). The gradient must be finite and match central finite differences."""
+    policy, batch, idx, spec = _problem("adam", dead_input=True)
+    nu = [s.nu for s in jax.tree.leaves(policy.opt_state, is_leaf=lambda x: hasattr(x, "nu"))
+          if hasattr(s, "nu")]  # fmt: skip
+    assert any(bool(jnp.any(v == 0.0)) for v in jax.tree.leaves(nu))
+    f = lambda a: meta.meta_objective(a, policy, batch, idx, spec)  # noqa: E731
+    grad = float(jax.jit(jax.grad(f))(jnp.asarray(alpha)))
+    h = 1e-5
+    fd = (float(f(jnp.asarray(alpha + h))) - float(f(jnp.asarray(alpha - h)))) / (2 * h)
+    assert np.isfinite(grad) and abs(grad) > 1e-9
+    assert grad == pytest.approx(fd, rel=1e-4, abs=1e-10)
+    # In float32, as the trainer runs, where the least normal float would flush to zero.
+    f32 = lambda tree: jax.tree.map(  # noqa: E731
+        lambda x: x.astype(jnp.float32) if getattr(x, "dtype", None) == jnp.float64 else x, tree
+    )
+    g32 = jax.grad(meta.meta_objective)(
+        jnp.asarray(alpha, jnp.float32), f32(policy), f32(batch), idx, spec
+    )
+    assert np.isfinite(float(g32)) and float(g32) == pytest.approx(grad, rel=0.05)
 
 
 def test_meta_objective_depends_on_alpha_only_through_the_inner_step(x64):
