@@ -100,6 +100,12 @@ SECTIONS = {
         )
         for env, suffix, _ in PROTOCOL_ENVS
     },
+    # Humanoid's AMF made before the inner Adam step's mend (α frozen at 0 by NaN
+    # meta-gradients) beside Surprise on the same H100.
+    "diag_humanoid_alpha": (
+        ["humanoid_amf_1m_nan_meta", "humanoid_surprise_1m"],
+        "humanoid_amf_1m_nan_meta",
+    ),
     "fig3bd_walker2d": (
         [
             "walker2d_amf",
@@ -625,7 +631,7 @@ def claims_table(runs: Path) -> str:
     the row reached; the verdict: supported (AMF better than every other run at p < 0.05),
     partly (than some), not supported (than none), not run (runs missing; the comparisons
     with the runs made so far are still shown), mixed platforms (the runs' devices differ:
-    no verdict). A row marked "not_worse" claims no difference:
+    no verdict; the runs still missing are counted). A row marked "not_worse" claims no difference:
     supported where the other run is not better at p < 0.05."""
     header = ["claim", "platform", "at env steps", "AMF", "AMF − other (95 % CI), p", "verdict"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -643,7 +649,8 @@ def claims_table(runs: Path) -> str:
                 platform = ", ".join(sorted(_devices(runs, present))) or "—"
             missing = f"runs missing ({len(present)} of {len(names)} made)"
             if len(_devices(runs, present)) > 1:
-                lines.append(f"| {claim} | {platform} | | | | **mixed platforms** |")
+                still = missing if len(present) < len(names) else ""
+                lines.append(f"| {claim} | {platform} | | | {still} | **mixed platforms** |")
                 continue
             made = [n for n in others if n in present]
             if amf not in present or not made:

@@ -585,6 +585,7 @@ def test_claims_table_verdicts(tmp_path, monkeypatch):
         ("no worse than same", [("cpu", "amf", ["same"], "not_worse")]),
         ("no worse than high", [("cpu", "amf", ["high"], "not_worse")]),
         ("mixed", [("cpu", "amf", ["gpu"])]),
+        ("mixed, some missing", [("cpu", "amf", ["gpu", "nowhere"])]),
         ("missing", [("cpu", "amf", ["nowhere"])]),
         ("partial", [("cpu", "amf", ["low", "nowhere"])]),
         ("qualitative", None, "not run", "why not"),
@@ -599,16 +600,18 @@ def test_claims_table_verdicts(tmp_path, monkeypatch):
         "supported",
         "not supported",
         "mixed platforms",
+        "mixed platforms",
         "not run",
         "not run",
         "not run",
     ]
     diff, low, high, p = report.welch(np.array([50.0, 52, 51, 49]), np.array([10.0, 12, 11, 9]))
     assert f"`low` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}" in rows[0]
-    assert "runs missing (1 of 2 made)" in rows[6] and "`" not in rows[6].split("|")[5]
+    assert "runs missing" not in rows[5] and "runs missing (2 of 3 made)" in rows[6]
+    assert "runs missing (1 of 2 made)" in rows[7] and "`" not in rows[7].split("|")[5]
     # Runs missing: the comparisons made so far are shown, the verdict waits for the rest.
-    assert f"`low` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}" in rows[7]
-    assert "runs missing (2 of 3 made): so far, no verdict" in rows[7]
+    assert f"`low` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}" in rows[8]
+    assert "runs missing (2 of 3 made): so far, no verdict" in rows[8]
     assert "why not" in rows[-1]
 
 
