@@ -499,10 +499,9 @@ def _sweep_ended(sweep_dir: Path) -> bool:
 def _run_files(source: Path):
     """(run name, file name, text) of the files to import: from a tar made by `pack`
     (`parent/run/file`), or from a directory of run directories (`source/run/file`), there
-    only runs that have ended (with a `wall.json`), not those still going, and sweeps that
-    `_sweep_ended` lets through; a run directory
-    itself (one that holds a `wall.json` and a `metrics.jsonl` or, imported before, a
-    `metrics.jsonl.gz`) is imported as that run."""
+    only runs that have ended (with a `wall.json`), not those still going, and the sweeps
+    `_sweep_ended` lets through; a run directory itself (one that holds a `wall.json` and a
+    `metrics.jsonl` or, imported before, a `metrics.jsonl.gz`) is imported as that run."""
     has_metrics = any((source / name).exists() for name in ("metrics.jsonl", METRICS_GZ))
     if source.is_dir() and (source / "wall.json").exists() and has_metrics:
         for name, text in _dir_files(source):

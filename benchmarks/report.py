@@ -631,8 +631,8 @@ def claims_table(runs: Path) -> str:
     the row reached; the verdict: supported (AMF better than every other run at p < 0.05),
     partly (than some), not supported (than none), not run (runs missing; the comparisons
     with the runs made so far are still shown), mixed platforms (the runs' devices differ:
-    no verdict; the runs still missing are counted). A row marked "not_worse" claims no difference:
-    supported where the other run is not better at p < 0.05."""
+    no verdict; the runs still missing are counted). A row marked "not_worse" claims no
+    difference: supported where the other run is not better at p < 0.05."""
     header = ["claim", "platform", "at env steps", "AMF", "AMF − other (95 % CI), p", "verdict"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for claim, rows, *static in CLAIMS:

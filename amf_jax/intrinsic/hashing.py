@@ -13,13 +13,13 @@ The counts are committed in the model phase: every transition pushed into the re
 since the previous model phase is counted once — the whole warm-up (App. D: hashing is one of
 the methods with a replay buffer, pre-filled by the B = 40 batches of the initial policy)
 at the first training iteration, one rollout afterwards. Decision: the new transitions are
-counted one window of a rollout at a time, ⌈new / L⌉ windows in a loop (41 at the first phase,
-one after it), never the whole buffer at once. Under `jax.vmap` over seeds the per-seed count
-is batched, so a `lax.cond` between a window and the whole buffer became a select of both: the
-whole buffer went through the hash at every phase, and for ten seeds of Humanoid that branch
-alone asked for a 10 GiB copy of next_obs. The counts (integer sums) are the same either way.
-If exactly `replay_capacity` transitions arrived since the last phase none is counted (the ring
-pointer cannot tell), which the trainer never does.
+counted one window of a rollout at a time, ⌈new / L⌉ windows in a loop (the warm-up's 40 at
+the first phase, one after it), never the whole buffer at once. Under `jax.vmap` over seeds
+the per-seed count is batched, so a `lax.cond` between a window and the whole buffer became
+a select of both: the whole buffer went through the hash at every phase, and for ten seeds of
+Humanoid that branch alone asked for a 10 GiB copy of next_obs. The counts (integer sums) are
+the same either way. If exactly `replay_capacity` transitions arrived since the last phase
+none is counted (the ring pointer cannot tell), which the trainer never does.
 """
 
 from typing import NamedTuple
