@@ -136,6 +136,14 @@ EXPERIMENTS.update(
         for m in FIG2_METHODS
     }
 )
+# Fig. 3d at the paper's protocol: K = 3 on HalfCheetah (K = 0, 1, 2 are `halfcheetah_ppo_1m`,
+# `halfcheetah_surprise_1m` and `halfcheetah_amf_1m`).
+EXPERIMENTS["halfcheetah_amf_k3_1m"] = (
+    *PAPER,
+    "env=halfcheetah",
+    "method=amf",
+    "method.num_models=3",
+)
 # Point 4 on the 2-core CPU: one process of ten seeds keeps about one core busy, and 1M steps of
 # HalfCheetah take it 2-3 h, more than a session, while a checkpoint that holds the 1.1M replay
 # (≈ 1 GB) cannot travel in git. So each of these runs also comes as two halves of five seeds,
@@ -143,11 +151,13 @@ EXPERIMENTS.update(
 # `cfg.seed + i`, so the halves train NAME's ten seeds, and `--import` joins them into NAME
 # (`_join_halves`).
 HALF = 5
-SEED_HALVES = {
-    f"{name}_seeds{lo}-{lo + HALF - 1}": (name, lo)
+_HALVED = [
+    f"{env}_{m}_{budget}"
     for env, budget in (("halfcheetah", "1m"), ("humanoid", "1m"), ("inverted_pendulum", "3m"))
-    for name in (f"{env}_{m}_{budget}" for m in FIG2_METHODS)
-    for lo in (0, HALF)
+    for m in FIG2_METHODS
+] + ["halfcheetah_amf_k3_1m"]
+SEED_HALVES = {
+    f"{name}_seeds{lo}-{lo + HALF - 1}": (name, lo) for name in _HALVED for lo in (0, HALF)
 }
 EXPERIMENTS.update(
     {

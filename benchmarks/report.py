@@ -106,6 +106,17 @@ SECTIONS = {
         ["humanoid_amf_1m_nan_meta", "humanoid_surprise_1m"],
         "humanoid_amf_1m_nan_meta",
     ),
+    # Fig. 3d at the paper's protocol (HalfCheetah 1M): return against K = 0 (PPO), 1
+    # (Surprise), 2 (AMF), 3.
+    "fig3d_halfcheetah": (
+        [
+            "halfcheetah_amf_1m",
+            "halfcheetah_ppo_1m",
+            "halfcheetah_surprise_1m",
+            "halfcheetah_amf_k3_1m",
+        ],
+        "halfcheetah_amf_1m",
+    ),
     "fig3bd_walker2d": (
         [
             "walker2d_amf",
@@ -606,11 +617,14 @@ CLAIMS = [
             for env, suffix, label in PROTOCOL_ENVS
         ],
     ),
+    # Fig. 3d at the paper's protocol: K = 0, 1, 2 are the Fig. 2 runs of PPO, Surprise, AMF.
     (
-        "Fig. 3d, HalfCheetah: return vs K",
-        None,
-        "not run",
-        "only K = 2 was run on HalfCheetah",
+        "Fig. 3d, HalfCheetah: K = 2 beats K = 1 (surprise) and K = 0 (PPO)",
+        [(None, "halfcheetah_amf_1m", ["halfcheetah_surprise_1m", "halfcheetah_ppo_1m"])],
+    ),
+    (
+        "Fig. 3d, HalfCheetah: K = 3 does not improve on K = 2",
+        [(None, "halfcheetah_amf_1m", ["halfcheetah_amf_k3_1m"], "not_worse")],
     ),
 ]
 
