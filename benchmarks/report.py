@@ -106,6 +106,12 @@ SECTIONS = {
         ["humanoid_amf_1m_nan_meta", "humanoid_surprise_1m"],
         "humanoid_amf_1m_nan_meta",
     ),
+    # The same program and seeds on two card models: Disagreement on an H100 (stopped
+    # part-way) and on an H200 (whole), compared at the steps both reached.
+    "diag_humanoid_platform": (
+        ["humanoid_disagreement_1m_h100_part", "humanoid_disagreement_1m_h200"],
+        "humanoid_disagreement_1m_h100_part",
+    ),
     # Fig. 3d at the paper's protocol (HalfCheetah 1M): return against K = 0 (PPO), 1
     # (Surprise), 2 (AMF), 3.
     "fig3d_halfcheetah": (
@@ -132,8 +138,61 @@ SECTIONS = {
 }
 
 
+# marker -> (run, run) of one program and seeds on two platforms, compared row by row.
+PLATFORM_CHECKS = {
+    "platform_humanoid": ("humanoid_disagreement_1m_h100_part", "humanoid_disagreement_1m_h200"),
+}
+# Logged values that time the run rather than compute it.
+TIMING_KEYS = ("sps", "compile_s", "wall_s")
+
+
+def platform_rows(a: Path, b: Path) -> str:
+    """One paragraph: of the rows (seed, iteration) both runs logged, how many agree in every
+    logged value but the timings (TIMING_KEYS); the first iteration where any differs, with one
+    seed's return there on each; and, at the last iteration both logged, the median and largest
+    relative difference of a seed's return and the seeds' mean ± σ on each, with Welch's p."""
+    rows = {}
+    for run in (a, b):
+        if plot_lib.metrics_path(run) is None:
+            return f"`{run.name}` is not run."
+        _, by_seed = plot_lib.load_run(run)
+        rows[run] = {(s, r["iteration"]): r for s, rs in by_seed.items() for r in rs}
+    common = sorted(rows[a].keys() & rows[b].keys(), key=lambda k: (k[1], k[0]))
+    if not common:
+        return f"`{a.name}` and `{b.name}` logged no row in common."
+
+    def same(x: dict, y: dict) -> bool:
+        keys = (x.keys() | y.keys()) - set(TIMING_KEYS)
+        return all(x.get(k) == y.get(k) for k in keys)
+
+    equal = [k for k in common if same(rows[a][k], rows[b][k])]
+    text = (
+        f"Of the {len(common):,} rows (seed × logged iteration) that `{a.name}` and `{b.name}` "
+        f"both logged, {len(equal):,} agree in every logged value but the timings"
+    )
+    differ = [k for k in common if k not in equal]
+    if not differ:
+        return text + "."
+    seed, it = differ[0]
+    ra, rb = rows[a][(seed, it)]["episode_return"], rows[b][(seed, it)]["episode_return"]
+    last = common[-1][1]
+    at_last = [
+        (rows[a][k]["episode_return"], rows[b][k]["episode_return"]) for k in common if k[1] == last
+    ]
+    x, y = np.asarray(at_last, dtype=float).T
+    rel = np.abs(x - y) / np.abs(y)
+    return text + (
+        f"; the first to differ is iteration {it} (seed {seed}: return {ra:.1f} against "
+        f"{rb:.1f}). At iteration {last}, the last both logged, a seed's return differs by "
+        f"{100 * np.median(rel):.1f} % in the median ({100 * rel.max():.1f} % at most) and the "
+        f"{len(x)} seeds' returns are {_mean_std(x)} against {_mean_std(y)} (Welch p = "
+        f"{stats.ttest_ind(x, y, equal_var=False).pvalue:.2g})."
+    )
+
+
 # The README's figure: the paper's protocol (issue 22), every Fig. 2 method made so far, one
-# panel per env, each from one platform (InvertedPendulum from a GPU, the others the CPU).
+# panel per env, each from one platform (InvertedPendulum an H200, Humanoid an H100, the others
+# the CPU).
 SUMMARY = [
     f"{env}_{m}{suffix}" for env, suffix, _ in PROTOCOL_ENVS for m in experiments.FIG2_METHODS
 ]
@@ -782,6 +841,7 @@ def _sweep_sections(text: str, runs: Path) -> str:
     β's runs in `beta_<env>_chosen`, the β sensitivity sweeps in `sens_<env>` and how many of
     their runs are in, `sens_progress`; a section without its markers is named on stderr."""
     tables = {"sens_progress": sensitivity_progress(runs)}
+    tables.update({m: platform_rows(runs / a, runs / b) for m, (a, b) in PLATFORM_CHECKS.items()})
     for env in BETA_ENVS:
         sweeps = [n for n in experiments.SWEEPS if n.startswith(f"beta_{env}_")]
         chosen = [n for n in experiments.CHOSEN if n.startswith(f"{env}_")]

@@ -937,3 +937,32 @@ def test_protocol_sections_and_claims_name_every_fig2_method():
         assert all(n in experiments.EXPERIMENTS for n in names)
         assert len(names) == 8
         assert names == [f"{env}_{m}{suffix}" for m in experiments.FIG2_METHODS]
+
+
+def test_platform_rows_names_the_first_row_to_differ_and_the_spread_at_the_last(tmp_path):
+    a = _run(tmp_path / "a", "disagreement", [10.0, 20.0, 40.0], 3000)
+    b = _run(tmp_path / "b", "disagreement", [10.0, 20.0, 40.0], 3000)
+    rows = [json.loads(line) for line in (b / "metrics.jsonl").read_text().splitlines()]
+    for r in rows:
+        r["sps"] = 123.0  # a timing: never counted as a difference
+    same = "".join(json.dumps(r) + "\n" for r in rows)
+    (b / "metrics.jsonl").write_text(same)
+    text = report.platform_rows(a, b)
+    assert "9 rows" in text and ", 9 agree" in text and text.endswith("timings.")
+    # seed 1 at iteration 2, then every seed's last return
+    for r in rows:
+        if (r["seed"], r["iteration"]) == (1, 2):
+            r["episode_length"] += 1.0
+        if r["iteration"] == 3:
+            r["episode_return"] *= {0: 1.1, 1: 0.5, 2: 1.0}[r["seed"]]
+    (b / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    text = report.platform_rows(a, b)
+    assert ", 6 agree" in text  # (1, 2), (0, 3) and (1, 3) differ; seed 2 ends equal
+    assert "iteration 2 (seed 1: return 3.0 against 3.0)" in text
+    x, y = np.array([10.0, 20.0, 40.0]), np.array([11.0, 10.0, 40.0])
+    rel = np.abs(x - y) / y
+    assert f"{100 * np.median(rel):.1f} % in the median ({100 * rel.max():.1f} % at most)" in text
+    p = stats.ttest_ind(x, y, equal_var=False).pvalue
+    assert f"{x.mean():.0f} ± {x.std():.0f} against {y.mean():.0f} ± {y.std():.0f}" in text
+    assert f"Welch p = {p:.2g})." in text
+    assert report.platform_rows(a, tmp_path / "none") == "`none` is not run."
