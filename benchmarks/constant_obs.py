@@ -15,10 +15,19 @@ import numpy as np
 from brax import envs
 
 
-def constant_entries(name: str, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """(indices, values, observation size): the observation entries equal at the reset and
-    at every one of `steps` steps of uniform random actions in [-1, 1] (MJX, no auto-reset)."""
-    env = envs.get_environment(name, backend="mjx")
+def unchanged(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(indices, values) of the columns of obs [time, entries] equal to their first row at
+    every row."""
+    idx = np.flatnonzero(np.all(obs == obs[0], axis=0))
+    return idx, obs[0, idx]
+
+
+def constant_entries(env, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """(indices, values, observation size): the observation entries of env (a brax env or
+    its name, made with the MJX backend) equal at the reset and at every one of `steps` steps
+    of uniform random actions in [-1, 1] (no auto-reset)."""
+    if isinstance(env, str):
+        env = envs.get_environment(env, backend="mjx")
     key_reset, key = jax.random.split(jax.random.PRNGKey(seed))
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(key_reset)
@@ -27,8 +36,7 @@ def constant_entries(name: str, steps: int, seed: int) -> tuple[np.ndarray, np.n
         state = step(state, jax.random.uniform(k, (env.action_size,), minval=-1.0, maxval=1.0))
         obs.append(state.obs)
     o = np.asarray(jnp.stack(obs))
-    idx = np.flatnonzero(np.all(o == o[0], axis=0))
-    return idx, o[0, idx], o.shape[1]
+    return (*unchanged(o), o.shape[1])
 
 
 def main(argv=None) -> int:
