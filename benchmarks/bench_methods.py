@@ -1,7 +1,7 @@
 """Compile time and env steps/s of one training iteration per method (the relative cost of the
 baselines), `preset=paper` delayed Hopper by default.
 
-    python benchmarks/bench_methods.py [--methods ppo amf ...] [--repeats 3] [overrides ...]
+    python benchmarks/bench_methods.py [--methods ppo amf ...] [--repeats 3] [--seeds N] [k=v ...]
 
 For each method: build the trainer, compile the jitted `iteration` (ahead of time, timed), run
 the replay warm-up iteration(s) and one untimed training iteration, then time `--repeats`
@@ -9,7 +9,10 @@ training iterations (median, `block_until_ready`). env steps/s = batch size / me
 iteration time (model phase + rollout + intrinsic reward + PPO with the meta-step). The warm-up
 is shortened to `warmup_batches=1` (override it back if you like): it changes only how full the
 replay buffer is, not the cost of an iteration at a fixed batch size. One process, methods in
-sequence, so the numbers compare with each other on the same machine. Writes JSON to
+sequence, so the numbers compare with each other on the same machine. `--seeds N` vmaps init and
+iteration over N seeds as the CLI's `num_seeds` does (the warm-up predicate from outside the
+vmap; a `lax.cond` on a per-seed value inside runs both of its branches); env steps/s then
+counts all N seeds' steps. Writes JSON to
 benchmarks/results/methods_<device>.json.
 """
 
@@ -29,12 +32,22 @@ from amf_jax import trainer as trainer_lib
 METHODS = list(config_lib.METHODS)  # every registered method
 
 
-def bench(method: str, overrides: list[str], repeats: int) -> dict:
+def bench(method: str, overrides: list[str], repeats: int, seeds: int = 1) -> dict:
     cfg = train_mod.load_config([f"method={method}", *overrides])
     trainer = trainer_lib.make_trainer(cfg)
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    init, iteration = trainer.init, trainer.iteration
+    key = jax.random.PRNGKey(0)
+    if seeds > 1:  # the seeds share the iteration count: one unbatched warm-up test (train.py)
+        init = jax.vmap(init)
+        key = jax.random.split(key, seeds)
+
+        def iteration(s):
+            warm = s.iteration[0] < cfg.warmup_batches
+            return jax.vmap(lambda x: trainer.iteration(x, warm))(s)
+
+    state = jax.jit(init)(key)
     t0 = time.perf_counter()
-    step = jax.jit(trainer.iteration).lower(state).compile()
+    step = jax.jit(iteration).lower(state).compile()
     compile_s = time.perf_counter() - t0
     for _ in range(cfg.warmup_batches + 1):  # warm-up and one untimed training iteration
         state, _ = jax.block_until_ready(step(state))
@@ -47,10 +60,11 @@ def bench(method: str, overrides: list[str], repeats: int) -> dict:
     return {
         "compile_s": round(compile_s, 2),
         "iteration_s": round(iteration_s, 4),
-        "env_steps_per_s": round(cfg.batch_size / iteration_s, 1),
+        "env_steps_per_s": round(seeds * cfg.batch_size / iteration_s, 1),
         "batch_size": cfg.batch_size,
+        "seeds": seeds,
         "iteration_times_s": [round(x, 4) for x in times],
-        "intrinsic_reward_mean": float(metrics["intrinsic/reward_mean"]),
+        "intrinsic_reward_mean": float(jax.numpy.mean(metrics["intrinsic/reward_mean"])),
     }
 
 
@@ -59,13 +73,14 @@ def main():
     parser.add_argument("overrides", nargs="*")
     parser.add_argument("--methods", nargs="+", default=METHODS)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seeds", type=int, default=1, help="vmap over this many seeds")
     parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args()
     overrides = ["env=hopper", "preset=paper", "warmup_batches=1", *args.overrides]
     device = jax.devices()[0]
     results = {}
     for method in args.methods:
-        results[method] = bench(method, overrides, args.repeats)
+        results[method] = bench(method, overrides, args.repeats, args.seeds)
         r = results[method]
         print(
             f"{method:>13}: compile {r['compile_s']:7.1f} s   iteration {r['iteration_s']:7.3f} s"
@@ -75,6 +90,7 @@ def main():
     out = {
         "overrides": overrides,
         "repeats": args.repeats,
+        "seeds": args.seeds,
         "device": str(device.device_kind),
         "platform": device.platform,
         "host": platform.processor() or platform.machine(),
