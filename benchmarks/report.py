@@ -458,19 +458,23 @@ def _last_list(rows_by_seed: dict, key: str) -> np.ndarray | None:
 def _behaviour_cells(rows_by_seed: dict) -> list[str]:
     """Forward velocity per step and the fraction of the last 100 episodes that reached the
     time limit (mean ± σ over seeds, last rows); AMF's smallest mixing weight (mean over seeds,
-    and the seeds with q one-hot to 1e-3); the mean over seeds of the ensemble term and the
-    progress of the model whose r^j is the largest most often, and in brackets the range over
-    seeds of the largest ensemble term of any model (a mean over seeds hides the one model of
-    a seed that specialised, at hundreds to thousands of nats). Empty where not logged (the runs
-    made before these metrics existed)."""
+    the seeds with q one-hot to 1e-3 and, where K > 2, those with any weight below 1e-3); the
+    mean over seeds of the ensemble term and the progress of the model whose r^j is the largest
+    most often, and in brackets the range over seeds of the largest ensemble term of any model
+    (a mean over seeds hides the one model of a seed that specialised, at hundreds to thousands
+    of nats). Empty where not logged (the runs made before these metrics existed)."""
     cells = []
     for key, fmt in (("rollout/forward_velocity", ".2f"), ("episode_time_limit", ".2f")):
         x = _last(rows_by_seed, key)
         cells.append(_mean_std(x, fmt) if np.isfinite(x).any() else "")
     q = _last_list(rows_by_seed, "amf/q")
     if q is not None and q.shape[1] > 1:
-        q_min = q.min(axis=1)
-        cells.append(f"{q_min.mean():.3f} ({int((q_min < 1e-3).sum())}/{len(q_min)} one-hot)")
+        q_min, zero = q.min(axis=1), (q < 1e-3).sum(axis=1)  # per seed
+        n = len(q_min)
+        counts = f"{int((zero == q.shape[1] - 1).sum())}/{n} one-hot"
+        if q.shape[1] > 2:  # a weight at 0 may leave several models, not a one-hot q
+            counts += f", {int((zero > 0).sum())}/{n} with a q < 1e-3"
+        cells.append(f"{q_min.mean():.3f} ({counts})")
     else:
         cells.append("")
     ens = _last_list(rows_by_seed, "intrinsic/ensemble_term")

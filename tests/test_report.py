@@ -545,6 +545,18 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
     assert cells["forward velocity"] == "1.00 ± 0.50"
     assert cells["time-limit episodes"] == "0.50 ± 0.50"
     assert cells["min q"] == "0.100 (1/2 one-hot)"
+    for r in rows:  # K = 3: one weight at 0 leaves two models, two at 0 a one-hot q
+        r["amf/q"] = [0.2, 0.3, 0.5] if r["seed"] == 0 else [0.6, 0.0, 0.4]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    header, _, row = report.section_table(["h_amf"], None, tmp_path / "runs").splitlines()
+    cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+    assert cells["min q"] == "0.100 (0/2 one-hot, 1/2 with a q < 1e-3)"
+    for r in rows:
+        r["amf/q"] = [0.2, 0.3, 0.5] if r["seed"] == 0 else [0.0, 1.0, 0.0005]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    header, _, row = report.section_table(["h_amf"], None, tmp_path / "runs").splitlines()
+    cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+    assert cells["min q"] == "0.100 (1/2 one-hot, 1/2 with a q < 1e-3)"
     # seed 0: model 1 largest -> (3.0, 0.5); seed 1: model 2 -> (0.2, 0.02); means over seeds.
     # In brackets each seed's largest ensemble term over the models (3.0 and 0.2), min–max.
     assert cells["ensemble term / progress (largest, range over seeds)"] == "1.60 / 0.26 (0.2–3.0)"
