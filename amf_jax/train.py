@@ -222,6 +222,19 @@ def chunk_size(done: int, total: int, warmup: int, log_every: int) -> int:
     return min(log_every, end - done)
 
 
+def seeds_iteration(trainer: trainer_lib.Trainer):
+    """`trainer.iteration` vmapped over seeds stacked on axis 0, as `num_seeds` runs them. The
+    seeds share the iteration count, so the warm-up test is taken once, unbatched, from seed
+    0: a batched predicate would turn the phases' `lax.cond`s into selects of both branches."""
+    warmup = trainer.config.warmup_batches
+
+    def step(s):
+        warm = s.iteration[0] < warmup
+        return jax.vmap(lambda x: trainer.iteration(x, warm))(s)
+
+    return step
+
+
 def make_chunk_program(trainer: trainer_lib.Trainer, max_length: int):
     """`program(state, n) -> (state, metrics)`: n <= max_length iterations, n a traced int32.
 
@@ -231,13 +244,8 @@ def make_chunk_program(trainer: trainer_lib.Trainer, max_length: int):
     max_length, ...] with seeds vmapped), of which the first n are filled.
     """
     cfg = trainer.config
-    if cfg.num_seeds == 1:
-        step = trainer.iteration
-    else:  # seeds side by side in one program; seed i is the run of seed cfg.seed + i
-
-        def step(s):  # the seeds share the iteration count: one unbatched warm-up test
-            warm = s.iteration[0] < cfg.warmup_batches
-            return jax.vmap(lambda x: trainer.iteration(x, warm))(s)
+    # Several seeds run side by side in one program; seed i is the run of seed cfg.seed + i.
+    step = trainer.iteration if cfg.num_seeds == 1 else seeds_iteration(trainer)
 
     # Jitted (inlined into the program by XLA) so that the eval_shape below and the loop body
     # share one trace of the iteration: tracing it twice cost half of a cached start (10 s).

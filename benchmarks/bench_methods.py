@@ -37,13 +37,9 @@ def bench(method: str, overrides: list[str], repeats: int, seeds: int = 1) -> di
     trainer = trainer_lib.make_trainer(cfg)
     init, iteration = trainer.init, trainer.iteration
     key = jax.random.PRNGKey(0)
-    if seeds > 1:  # the seeds share the iteration count: one unbatched warm-up test (train.py)
-        init = jax.vmap(init)
+    if seeds > 1:
+        init, iteration = jax.vmap(init), train_mod.seeds_iteration(trainer)
         key = jax.random.split(key, seeds)
-
-        def iteration(s):
-            warm = s.iteration[0] < cfg.warmup_batches
-            return jax.vmap(lambda x: trainer.iteration(x, warm))(s)
 
     state = jax.jit(init)(key)
     t0 = time.perf_counter()

@@ -28,6 +28,10 @@ the reported seeds 0-9 only; then Welch's tests on seeds 0-9: each method's chos
 Table 1's, and AMF against Surprise at Table 1's β and at each one's chosen β.
 `<!-- table:sens_progress -->` gets one line: how many of the sweeps' runs (sweep × β) have
 finished, and the β each sweep not yet whole still has to run.
+
+Platform checks (`PLATFORM_CHECKS`): `<!-- table:platform_<name> -->` gets one paragraph
+comparing two runs of one program and seeds made on two platforms row by row
+(`platform_rows`).
 """
 
 import argparse
@@ -165,12 +169,11 @@ def platform_rows(a: Path, b: Path) -> str:
         keys = (x.keys() | y.keys()) - set(TIMING_KEYS)
         return all(x.get(k) == y.get(k) for k in keys)
 
-    equal = [k for k in common if same(rows[a][k], rows[b][k])]
+    differ = [k for k in common if not same(rows[a][k], rows[b][k])]
     text = (
         f"Of the {len(common):,} rows (seed × logged iteration) that `{a.name}` and `{b.name}` "
-        f"both logged, {len(equal):,} agree in every logged value but the timings"
+        f"both logged, {len(common) - len(differ):,} agree in every logged value but the timings"
     )
-    differ = [k for k in common if k not in equal]
     if not differ:
         return text + "."
     seed, it = differ[0]
@@ -843,7 +846,8 @@ def main(argv=None) -> int:
 def _sweep_sections(text: str, runs: Path) -> str:
     """REPORT.md with each `beta_<env>` table rewritten (the variants' rows), the chosen
     β's runs in `beta_<env>_chosen`, the β sensitivity sweeps in `sens_<env>` and how many of
-    their runs are in, `sens_progress`; a section without its markers is named on stderr."""
+    their runs are in, `sens_progress`, and each platform check (`PLATFORM_CHECKS`,
+    `platform_rows`); a section without its markers is named on stderr."""
     tables = {"sens_progress": sensitivity_progress(runs)}
     tables.update({m: platform_rows(runs / a, runs / b) for m, (a, b) in PLATFORM_CHECKS.items()})
     for env in BETA_ENVS:
