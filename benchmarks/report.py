@@ -231,8 +231,11 @@ SELECTION_PROTOCOL = (
 
 
 def sweep_table(sweeps: list[str], runs: Path) -> str:
-    """One row per variant of each β sweep present under `runs`, the selected one in bold."""
-    header = ["sweep", "variant", "β", "seeds", "env steps", "final return", "status"]
+    """One row per variant of each β sweep present under `runs`, the selected one in bold, with
+    its forward velocity and time-limit fraction (a return of standing still told apart from
+    one of hopping)."""
+    header = ["sweep", "variant", "β", "seeds", "env steps", "final return"]
+    header += ["forward velocity", "time-limit episodes", "status"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for sweep in sweeps:
         path = runs / sweep / experiments.SWEEP_FILE
@@ -256,6 +259,7 @@ def sweep_table(sweeps: list[str], runs: Path) -> str:
                 ", ".join(str(s) for s in rows_by_seed),
                 f"{reached(rows_by_seed):,}",
                 mark(_mean_std(returns_at(rows_by_seed))),
+                *_behaviour_cells(rows_by_seed)[:2],
                 var["status"],
             ]
             lines.append("| " + " | ".join(cells) + " |")
@@ -777,9 +781,10 @@ def _variance_row(claim: str, pairs: list[tuple[str, str, str]], runs: Path) -> 
     and the Brown–Forsythe p. Verdict over the envs compared: supported where AMF's σ is the
     smaller at p < 0.05 in more than half of them, partly in some, not supported in none; not
     run where no env has both runs."""
-    cells, devices, wins, compared = [], set(), 0, 0
+    cells, devices, wins, compared, missing = [], set(), 0, 0, []
     for label, amf, module in pairs:
         if not all(plot_lib.metrics_path(runs / n) for n in (amf, module)):
+            missing.append(label)
             continue
         platform = _devices(runs, [amf, module])
         if len(platform) > 1:
@@ -801,7 +806,8 @@ def _variance_row(claim: str, pairs: list[tuple[str, str, str]], runs: Path) -> 
         why = "<br>".join(cells) or "`method=module` has no protocol run with its AMF run yet"
         return f"| {claim} | | | | {why} | **not run** |"
     majority = "supported" if 2 * wins > compared else "partly" if wins else "not supported"
-    cells.append(f"{compared} of {len(pairs)} envs compared (the others not run)")
+    not_run = f" ({', '.join(missing)}: not run)" if missing else ""
+    cells.append(f"{compared} of {len(pairs)} envs compared{not_run}")
     platform = ", ".join(sorted(devices))
     return f"| {claim} | {platform} | | | " + "<br>".join(cells) + f" | **{majority}** |"
 
@@ -845,9 +851,9 @@ def main(argv=None) -> int:
 
 def _sweep_sections(text: str, runs: Path) -> str:
     """REPORT.md with each `beta_<env>` table rewritten (the variants' rows), the chosen
-    β's runs in `beta_<env>_chosen`, the β sensitivity sweeps in `sens_<env>` and how many of
-    their runs are in, `sens_progress`, and each platform check (`PLATFORM_CHECKS`,
-    `platform_rows`); a section without its markers is named on stderr."""
+    β's runs in `beta_<env>_chosen` (Welch's p against AMF's), the β sensitivity sweeps in
+    `sens_<env>` and how many of their runs are in, `sens_progress`, and each platform check
+    (`PLATFORM_CHECKS`, `platform_rows`); a section without its markers is named on stderr."""
     tables = {"sens_progress": sensitivity_progress(runs)}
     tables.update({m: platform_rows(runs / a, runs / b) for m, (a, b) in PLATFORM_CHECKS.items()})
     for env in BETA_ENVS:
@@ -856,7 +862,7 @@ def _sweep_sections(text: str, runs: Path) -> str:
         tables.update(
             {
                 f"beta_{env}": sweep_table(sweeps, runs),
-                f"beta_{env}_chosen": section_table(chosen, None, runs),
+                f"beta_{env}_chosen": section_table(chosen, f"{env}_amf_chosen_beta", runs),
                 f"sens_{env}": sensitivity_table(env, runs),
             }
         )

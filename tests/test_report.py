@@ -665,8 +665,9 @@ def test_variance_claim_compares_the_envs_that_have_both_runs(tmp_path, monkeypa
     assert p < 0.05
     assert f"A (3,000 steps): σ `a_amf` {sa:.0f}, `a_module` {sm:.0f}, ratio {sa / sm:.2f}" in row
     assert f"p = {p:.2g}" in row and "D: mixed platforms" in row and "C (" not in row
-    assert "2 of 4 envs compared" in row and row.split(" | ")[1] == "cpu"
-    assert verdict_and_row(pairs[:1])[0] == "supported"
+    assert "2 of 4 envs compared (C: not run)" in row and row.split(" | ")[1] == "cpu"
+    verdict, row = verdict_and_row(pairs[:1])
+    assert verdict == "supported" and row.endswith("1 of 1 envs compared | **supported** |")
     assert verdict_and_row(pairs[1:2])[0] == "not supported"
     verdict, row = verdict_and_row(pairs[2:3])
     assert verdict == "not run" and "no protocol run" in row

@@ -233,7 +233,14 @@ def test_selection_picks_the_best_mean_final_return_and_the_table_marks_it(tmp_p
         run_dir.mkdir(parents=True)
         (run_dir / "config.yaml").write_text(yaml.safe_dump({"env": {"beta": 0.1 / (i + 1)}}))
         rows = [
-            {"iteration": it, "seed": s, "env_steps": 128 * it, "episode_return": r * it / 2}
+            {
+                "iteration": it,
+                "seed": s,
+                "env_steps": 128 * it,
+                "episode_return": r * it / 2,
+                "rollout/forward_velocity": 0.5 * i + (s - 100),  # seeds i·0.5 and i·0.5 + 1
+                "episode_time_limit": 0.25 * it,
+            }
             for it in (1, 2)
             for s, r in ((100, a), (101, b))
         ]
@@ -249,6 +256,8 @@ def test_selection_picks_the_best_mean_final_return_and_the_table_marks_it(tmp_p
     rows = [line for line in table.splitlines() if line.startswith("| `beta_hopper_amf`")]
     assert len(rows) == 3
     assert "**0.05**" in rows[1] and "**255 ± 5**" in rows[1] and "**" not in rows[0] + rows[2]
+    # the last rows' forward velocity and time-limit fraction, mean ± σ over the two seeds
+    assert rows[2].endswith("| 1.50 ± 0.50 | 0.50 ± 0.00 | finished |")
     variants[2]["status"] = "stopped at iteration 1"
     (tmp_path / "beta_hopper_amf" / "sweep.json").write_text(json.dumps({"variants": variants}))
     with pytest.raises(ValueError, match="variant 2"):
