@@ -13,6 +13,11 @@
 # whose 20.7 GiB checkpoints, three at a time, would fill the machine's 64 GiB disk:
 #   RUNS="humanoid_amf_1m humanoid_surprise_1m humanoid_hashing_1m" PAR=3 DEADLINE=1500 \
 #     OVERRIDE=keep_checkpoints=0 LIMIT=555 bash benchmarks/remote_chain.sh
+# (not for a sweep, `beta_*` or `sens_*`: a sweep's programs resume from checkpoints, so the
+# trainer refuses keep_checkpoints=0 in one line). To start other RUNS on the same warm machine
+# once the first have ended, remove the marker first: `rm -f /tmp/r/started; RUNS=... bash
+# benchmarks/remote_chain.sh` (the runs directory stays, so a `*_chosen_beta` run finds the
+# sweep it takes its β from); `rm -rf /tmp/r` starts from nothing.
 set -u
 export PYTHONUNBUFFERED=1
 SNAP=$PWD/.snap  # the frozen copy: later calls run the code of the first
