@@ -259,7 +259,7 @@ def sweep_table(sweeps: list[str], runs: Path) -> str:
                 ", ".join(str(s) for s in rows_by_seed),
                 f"{reached(rows_by_seed):,}",
                 mark(_mean_std(returns_at(rows_by_seed))),
-                *_behaviour_cells(rows_by_seed)[:2],
+                *_motion_cells(rows_by_seed),
                 var["status"],
             ]
             lines.append("| " + " | ".join(cells) + " |")
@@ -462,18 +462,24 @@ def _last_list(rows_by_seed: dict, key: str) -> np.ndarray | None:
     return np.asarray(last, dtype=float) if last else None
 
 
-def _behaviour_cells(rows_by_seed: dict) -> list[str]:
+def _motion_cells(rows_by_seed: dict) -> list[str]:
     """Forward velocity per step and the fraction of the last 100 episodes that reached the
-    time limit (mean ± σ over seeds, last rows); AMF's smallest mixing weight (mean over seeds,
+    time limit (mean ± σ over seeds, last rows); empty where not logged."""
+    cells = []
+    for key, fmt in (("rollout/forward_velocity", ".2f"), ("episode_time_limit", ".2f")):
+        x = _last(rows_by_seed, key)
+        cells.append(_mean_std(x, fmt) if np.isfinite(x).any() else "")
+    return cells
+
+
+def _behaviour_cells(rows_by_seed: dict) -> list[str]:
+    """The motion cells (`_motion_cells`); AMF's smallest mixing weight (mean over seeds,
     the seeds with q one-hot to 1e-3 and, where K > 2, those with any weight below 1e-3); the
     mean over seeds of the ensemble term and the progress of the model whose r^j is the largest
     most often, and in brackets the range over seeds of the largest ensemble term of any model
     (a mean over seeds hides the one model of a seed that specialised, at hundreds to thousands
     of nats). Empty where not logged (the runs made before these metrics existed)."""
-    cells = []
-    for key, fmt in (("rollout/forward_velocity", ".2f"), ("episode_time_limit", ".2f")):
-        x = _last(rows_by_seed, key)
-        cells.append(_mean_std(x, fmt) if np.isfinite(x).any() else "")
+    cells = _motion_cells(rows_by_seed)
     q = _last_list(rows_by_seed, "amf/q")
     if q is not None and q.shape[1] > 1:
         q_min, zero = q.min(axis=1), (q < 1e-3).sum(axis=1)  # per seed

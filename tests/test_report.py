@@ -531,6 +531,12 @@ def test_platforms_of_the_claims_table_count_every_segment(tmp_path):
 def test_behaviour_columns_from_the_last_rows(tmp_path):
     run = _run(tmp_path / "runs" / "h_amf", "amf", [10.0, 12.0], 2000)
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+    def cells_of(rows):  # the run's table row, column -> cell, with `rows` as its metrics
+        (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        header, _, row = report.section_table(["h_amf"], None, tmp_path / "runs").splitlines()
+        return dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+
     for r in rows:
         s = r["seed"]
         r["rollout/forward_velocity"] = 0.5 + s  # last rows: 0.5, 1.5
@@ -539,23 +545,17 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
         r["intrinsic/ensemble_term"] = [3.0, 0.1] if s == 0 else [-1.0, 0.2]
         r["intrinsic/progress"] = [0.5, 0.02]
         r["intrinsic/largest_fraction"] = [0.9, 0.1] if s == 0 else [0.2, 0.8]
-    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    header, _, row = report.section_table(["h_amf"], None, tmp_path / "runs").splitlines()
-    cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+    cells = cells_of(rows)
     assert cells["forward velocity"] == "1.00 ± 0.50"
     assert cells["time-limit episodes"] == "0.50 ± 0.50"
     assert cells["min q"] == "0.100 (1/2 one-hot)"
     for r in rows:  # K = 3: one weight at 0 leaves two models, two at 0 a one-hot q
         r["amf/q"] = [0.2, 0.3, 0.5] if r["seed"] == 0 else [0.6, 0.0, 0.4]
-    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    header, _, row = report.section_table(["h_amf"], None, tmp_path / "runs").splitlines()
-    cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+    cells = cells_of(rows)
     assert cells["min q"] == "0.100 (0/2 one-hot, 1/2 with a q < 1e-3)"
     for r in rows:
         r["amf/q"] = [0.2, 0.3, 0.5] if r["seed"] == 0 else [0.0, 1.0, 0.0005]
-    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    header, _, row = report.section_table(["h_amf"], None, tmp_path / "runs").splitlines()
-    cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+    cells = cells_of(rows)
     assert cells["min q"] == "0.100 (1/2 one-hot, 1/2 with a q < 1e-3)"
     # seed 0: model 1 largest -> (3.0, 0.5); seed 1: model 2 -> (0.2, 0.02); means over seeds.
     # In brackets each seed's largest ensemble term over the models (3.0 and 0.2), min–max.
