@@ -142,7 +142,7 @@ def _choice(key: str, value: Any, allowed: tuple) -> None:
 
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check every value the trainer relies on; raise ConfigError naming the key."""
-    _choice("env.name", cfg.env.name, envs.ENV_NAMES)
+    _choice("env.name", cfg.env.name, envs.ENV_NAMES + envs.TEST_ENVS)
     _choice("method.name", cfg.method.name, METHODS)
     _choice("method.fusion", cfg.method.fusion, FUSIONS)
     _choice("method.meta_inner", cfg.method.meta_inner, ("adam", "sgd"))

@@ -59,6 +59,7 @@ import functools
 import io
 import sys
 import warnings
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -93,12 +94,58 @@ _BRAX_NAMES = {
     "humanoid": "humanoid",
     "inverted_pendulum": "inverted_pendulum",
 }
-ENV_NAMES = tuple(_BRAX_NAMES)
+ENV_NAMES = tuple(_BRAX_NAMES)  # the paper's six
+TEST_ENVS = ("toy",)  # ToyEnv: no physics, for tests of the trainer's logic
 RESET_POOL = 4  # fresh reset states per env and iteration
 
 
 _float = networks.default_float  # float32, or float64 under jax_enable_x64
 _I32 = jnp.int32
+
+
+class ToyState(NamedTuple):
+    """The toy env's physics state (the field names of ``mjx.Data``)."""
+
+    q: jax.Array  # [2] position (x, y)
+    qd: jax.Array  # [2] velocity
+
+
+class ToyEnv(Env):
+    """``toy``: a point mass in the plane, for tests of the trainer's logic (compiles in ~1 s).
+
+    Observation [x, y, vx, vy] (O = 4), action a ∈ [−1, 1]² (A = 2); with dt = 0.1:
+    v_{t+1} = 0.9 v_t + dt a_t, p_{t+1} = p_t + dt v_{t+1};
+    r_t = 1 + vx_{t+1} − 0.01 ‖a_t‖² (alive bonus + forward velocity, as Hopper's);
+    terminated when |y_{t+1}| > 1. Resets draw p and v from U(−0.1, 0.1). Its
+    ``x_velocity`` metric is vx. No MuJoCo: ``render`` and the solver keys do not apply.
+    """
+
+    observation_size = 4
+    action_size = 2
+    backend = "jax"
+
+    def reset(self, rng: jax.Array) -> State:
+        q, qd = jax.random.uniform(rng, (2, 2), _float(), -0.1, 0.1)
+        zero = jnp.zeros((), _float())
+        return State(
+            pipeline_state=ToyState(q, qd),
+            obs=jnp.concatenate([q, qd]),
+            reward=zero,
+            done=zero,
+            metrics={"x_velocity": zero},
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        action = jnp.clip(action, -1.0, 1.0).astype(_float())
+        qd = 0.9 * state.pipeline_state.qd + 0.1 * action
+        q = state.pipeline_state.q + 0.1 * qd
+        return state.replace(
+            pipeline_state=ToyState(q, qd),
+            obs=jnp.concatenate([q, qd]),
+            reward=1.0 + qd[0] - 0.01 * jnp.sum(action**2),
+            done=(jnp.abs(q[1]) > 1.0).astype(_float()),
+            metrics={**state.metrics, "x_velocity": qd[0]},
+        )
 
 
 class EpisodeWrapper(Wrapper):
@@ -279,7 +326,7 @@ def make_env(
     """Builds one delayed-reward MJX environment (unbatched; vmap its reset and step).
 
     Args:
-      name: one of ``ENV_NAMES``.
+      name: one of ``ENV_NAMES``, or ``"toy"`` (``ToyEnv``, for tests).
       delay: Δ, steps between reward releases; 0 gives the dense reward.
       episode_length: time limit T in env steps (truncation at step T).
       solver_iterations: MJX Newton solver iterations (``opt.iterations``).
@@ -294,8 +341,9 @@ def make_env(
       ValueError: unknown name, ``delay < 0``, ``episode_length < 1`` or solver
         iterations < 1.
     """
-    if name not in _BRAX_NAMES:
-        raise ValueError(f"unknown env {name!r}; valid names: {', '.join(ENV_NAMES)}")
+    if name not in _BRAX_NAMES and name not in TEST_ENVS:
+        valid = ", ".join(ENV_NAMES + TEST_ENVS)
+        raise ValueError(f"unknown env {name!r}; valid names: {valid}")
     if delay < 0:
         raise ValueError(f"delay must be >= 0, got {delay}")
     if episode_length < 1:
@@ -305,13 +353,16 @@ def make_env(
             f"solver_iterations and ls_iterations must be >= 1, got "
             f"{solver_iterations} and {ls_iterations}"
         )
-    with warnings.catch_warnings():  # brax's "not actively being maintained", on every load
-        warnings.filterwarnings("ignore", message=".*not actively being maintained")
-        env = brax_envs.get_environment(_BRAX_NAMES[name], backend="mjx")
-    # The MJX pipeline reads ``env.sys`` at trace time, so the jitted step uses these.
-    env.sys = env.sys.tree_replace(
-        {"opt.iterations": solver_iterations, "opt.ls_iterations": ls_iterations}
-    )
+    if name == "toy":
+        env = ToyEnv()
+    else:
+        with warnings.catch_warnings():  # brax's "not actively being maintained", on every load
+            warnings.filterwarnings("ignore", message=".*not actively being maintained")
+            env = brax_envs.get_environment(_BRAX_NAMES[name], backend="mjx")
+        # The MJX pipeline reads ``env.sys`` at trace time, so the jitted step uses these.
+        env.sys = env.sys.tree_replace(
+            {"opt.iterations": solver_iterations, "opt.ls_iterations": ls_iterations}
+        )
     env = EpisodeWrapper(env, episode_length)
     env = DelayedRewardWrapper(env, delay)
     return AutoResetWrapper(env, reset_pool)

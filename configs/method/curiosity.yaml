@@ -8,6 +8,6 @@ method:
   name: curiosity
 method_table:
   beta: {ant: 0.01, hopper: 0.01, halfcheetah: 0.0001, humanoid: 0.1, inverted_pendulum: 0.003,
-         walker2d: 0.03}
+         walker2d: 0.03, toy: 0.01}
 env:
   beta: ${method_table.beta.${env.name}}

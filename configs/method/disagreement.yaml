@@ -9,6 +9,6 @@ method:
   num_models: 5
 method_table:
   beta: {ant: 0.00003, hopper: 0.003, halfcheetah: 0.003, humanoid: 0.0003,
-         inverted_pendulum: 0.001, walker2d: 0.1}
+         inverted_pendulum: 0.001, walker2d: 0.1, toy: 0.003}
 env:
   beta: ${method_table.beta.${env.name}}

@@ -8,6 +8,6 @@ method:
   name: hashing
 method_table:
   beta: {ant: 0.0001, hopper: 0.01, halfcheetah: 0.00001, humanoid: 0.1,
-         inverted_pendulum: 0.0001, walker2d: 0.003}
+         inverted_pendulum: 0.0001, walker2d: 0.003, toy: 0.01}
 env:
   beta: ${method_table.beta.${env.name}}

@@ -13,8 +13,8 @@ method:
   ext_coef: ${method_table.ext_coef.${env.name}}
 method_table:
   ext_coef: {ant: 0.01, hopper: 0.0, halfcheetah: 0.01, humanoid: 0.01, inverted_pendulum: 1.0,
-             walker2d: 0.0}
+             walker2d: 0.0, toy: 0.0}
   beta: {ant: 1.0, hopper: 1.0, halfcheetah: 1.0, humanoid: 1.0, inverted_pendulum: 0.003,
-         walker2d: 1.0}
+         walker2d: 1.0, toy: 1.0}
 env:
   beta: ${method_table.beta.${env.name}}
