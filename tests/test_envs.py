@@ -310,3 +310,51 @@ def test_time_limit_restarts_an_env_without_termination():
     np.testing.assert_array_equal(obs, [1, 2, 3, 4, 0, 1, 2, 3, 4, 0, 1, 2])
     # Δ = 3 within each 5-step episode: releases of 3 at step 3 and of the remaining 2 at done.
     np.testing.assert_array_equal(reward, [0, 0, 3, 0, 2, 0, 0, 3, 0, 2, 0, 0])
+
+
+def _numpy_toy(q, qd, actions, episode_length):
+    """NumPy reference of ToyEnv (amf_jax/envs.py) under the time limit, without resets:
+    per-step r, done and truncation [T] until the first done, then stops."""
+    rows = []
+    for t, a in enumerate(np.clip(actions, -1.0, 1.0)):
+        qd = 0.9 * qd + 0.1 * a
+        q = q + 0.1 * qd
+        r = 1.0 + qd[0] - 0.01 * np.sum(a**2)
+        fell = abs(q[1]) > 1.0
+        out_of_time = t + 1 >= episode_length
+        rows.append((np.concatenate([q, qd]), r, fell or out_of_time, out_of_time and not fell))
+        if fell or out_of_time:
+            break
+    return rows
+
+
+@pytest.mark.parametrize("push, length", [(2.0, 1000), (0.0, 30)], ids=["falls", "time-limit"])
+def test_toy_env_matches_a_numpy_loop_through_the_wrappers(push, length):
+    """ToyEnv's dynamics, reward, termination and time limit through the wrapper stack of
+    `make_env` (one jitted step, no physics engine) against a NumPy loop."""
+    env = envs.make_env("toy", delay=4, episode_length=length)
+    assert (env.observation_size, env.action_size) == (4, 2)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    obs0 = np.asarray(state.obs, np.float64)
+    assert np.all(np.abs(obs0) <= 0.1) and np.all(obs0 != 0)
+    actions = np.tile([0.3, push], (length, 1))  # pushed sideways (falls) or along x (never)
+    want = _numpy_toy(obs0[:2], obs0[2:], actions, length)
+    step = jax.jit(env.step)
+    got, delayed = [], []
+    for a in actions[: len(want)]:
+        state = step(state, jnp.asarray(a, jnp.float32))
+        got.append(
+            (state.info["terminal/obs"], state.info["delay/reward"], state.done,
+             state.info["truncation"], state.metrics["x_velocity"])
+        )  # fmt: skip
+        delayed.append(float(state.reward))
+    for (obs, r, done, trunc, vx), (w_obs, w_r, w_done, w_trunc) in zip(got, want, strict=True):
+        np.testing.assert_allclose(obs, w_obs, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(float(r), w_r, rtol=1e-5)
+        assert (float(done), float(trunc)) == (float(w_done), float(w_trunc))
+        assert float(vx) == pytest.approx(w_obs[2], rel=1e-5)
+    assert want[-1][2] and (push == 0.0) == want[-1][3]  # ended, by the rule the case names
+    np.testing.assert_allclose(delayed, _numpy_delay(
+        np.array([[w[1]] for w in want], np.float32), np.array([[w[2]] for w in want]), 4
+    )[:, 0], rtol=1e-5)  # fmt: skip
+    assert np.all(np.asarray(state.obs) != np.asarray(state.info["terminal/obs"]))  # reset
