@@ -44,6 +44,13 @@ def fast_compile():
         jax.config.update(_FLAG, old)
 
 
+@pytest.fixture(scope="session")
+def unoptimised():
+    """`fast_compile`, for a test that turns XLA's optimisations off for some of its programs
+    only (the others run long enough to need them)."""
+    return fast_compile
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _compile_bound_module(request):
     """A test file with `pytest.mark.compile_bound` in its `pytestmark` runs under
@@ -55,21 +62,50 @@ def _compile_bound_module(request):
             yield
 
 
+# The groups that take longest on a cold compile cache, longest first. xdist hands groups to
+# its two workers in collection order (pyproject.toml: --no-loadscope-reorder), so sorting the
+# long ones first lets both workers finish at about the same time.
+LONGEST_FIRST = (
+    "test_methods",
+    "test_examples",
+    "test_x64",
+    "test_envs",
+    "hopper_smoke",
+    "test_runs",
+    "test_amf_bonus",
+    "test_meta",
+    "tiny_amf",
+    "test_sweep",
+)
+
+
+def _group(item) -> str:
+    if "tiny_amf_run" in item.fixturenames:
+        return "tiny_amf"
+    return getattr(item.module, "XDIST_GROUP", item.module.__name__)
+
+
 def pytest_collection_modifyitems(items):
-    """Under `--dist loadgroup` (pyproject.toml) each test file runs on one xdist worker, and
-    the tests that share `tiny_amf_run` (test_trainer, test_parallel) run on the same one."""
+    """Under `--dist loadgroup` (pyproject.toml) each test file runs on one xdist worker; the
+    tests that share `tiny_amf_run` (test_trainer, test_parallel) run on one worker, and so do
+    the files that name the same `XDIST_GROUP` (test_install, test_render: one compiled
+    program). The groups of LONGEST_FIRST are collected first, in its order."""
+    rank = {group: i for i, group in enumerate(LONGEST_FIRST)}
     for item in items:
-        group = "tiny_amf" if "tiny_amf_run" in item.fixturenames else item.module.__name__
-        item.add_marker(pytest.mark.xdist_group(group))
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
+    items.sort(key=lambda item: rank.get(_group(item), len(rank)))
 
 
 def _tiny_amf_config(overrides=()):
-    """Smoke AMF on Hopper: one warm-up and one training iteration of 128 env steps."""
+    """Smoke AMF on the toy env: one warm-up and two training iterations of 128 env steps, in
+    episodes of 50 steps (so that episodes end in the run and their statistics are defined)."""
     import dataclasses
 
     from amf_jax import train
 
-    cfg = train.load_config(["env=hopper", "method=amf", "preset=smoke", *overrides])
+    cfg = train.load_config(
+        ["env=toy", "method=amf", "preset=smoke", "env.episode_length=50", *overrides]
+    )
     return dataclasses.replace(cfg, warmup_batches=1, total_steps=cfg.batch_size * 2)
 
 

@@ -105,4 +105,4 @@ def test_fifth_episode_of_an_iteration_reuses_the_first_start_of_a_pool_of_four(
 
 def test_pool_size_must_be_positive():
     with pytest.raises(ValueError, match="reset_pool must be >= 1, got 0"):
-        envs.make_env("hopper", reset_pool=0)
+        envs.make_env("toy", reset_pool=0)  # the wrapper's check; toy: no MuJoCo model to load

@@ -14,6 +14,18 @@ import jax
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+# Real Hopper physics, PPO: what is checked is that the installed copy trains and writes its
+# run, not a method (AMF's program compiles on Hopper in test_examples and test_x64).
+# tests/test_render.py trains the same program, so one of the two compiles it.
+HOPPER_SMOKE = [
+    "env=hopper",
+    "method=ppo",
+    "preset=smoke",
+    "total_steps=256",
+    "warmup_batches=1",
+    "log_every=2",
+]
+XDIST_GROUP = "hopper_smoke"  # conftest: on one worker with test_render (one compile)
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile (its subprocesses too)
 
 
@@ -89,11 +101,7 @@ def test_installed_copy_trains(installed):
         installed,
         "-m",
         "amf_jax.train",
-        "env=hopper",
-        "preset=smoke",
-        "total_steps=256",
-        "warmup_batches=1",
-        "log_every=2",
+        *HOPPER_SMOKE,
         f"run_dir={run}",
         "progress=lines",
         timeout=1500,

@@ -1,6 +1,7 @@
 """The baselines of docs/design.md §2 as `method=` choices: each bonus against a hand computation on
-tiny inputs (no physics), Table 1 as configured, and one jitted model + learning phase of every
-method on one shared real Hopper rollout (slow: one compile per method)."""
+tiny inputs (no physics), Table 1 as configured, one jitted model + learning phase of every
+method on one shared real Hopper rollout (slow: one compile per method), and the module's whole
+iteration on the toy env."""
 
 import functools
 
@@ -29,7 +30,6 @@ METHODS = [
     "module",
 ]
 TINY = [
-    "env=hopper",
     "preset=smoke",
     "num_envs=2",
     "unroll_length=16",
@@ -51,8 +51,8 @@ def test_this_file_compiles_unoptimised():
     assert jax.config.read("jax_disable_most_optimizations")
 
 
-def _cfg(method, *extra):
-    return train_mod.load_config([*TINY, f"method={method}", *extra])
+def _cfg(method, *extra, env="hopper"):
+    return train_mod.load_config([*TINY, f"env={env}", f"method={method}", *extra])
 
 
 def _traj(raw_obs, action, raw_next_obs):
@@ -324,45 +324,68 @@ def test_module_reward_is_bounded_and_unnormalised():
 @pytest.fixture(scope="module")
 def shared_rollout():
     """Two real rollouts of the tiny Hopper (one physics compile), shared by every method, in
-    the whole `replay_capacity` buffer (AMF's: PPO's would keep one rollout only)."""
+    the whole `replay_capacity` buffer (AMF's: PPO's would keep one rollout only), and the
+    envs' state after them."""
     trainer = trainer_lib.make_trainer(_cfg("amf"))
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     rollout = jax.jit(trainer.phases.rollout)
     state, traj = rollout(state, jax.random.PRNGKey(1))
     stats = running_stats.update(state.obs_stats, traj.raw_obs.reshape(-1, traj.raw_obs.shape[-1]))
     state, traj = rollout(state._replace(obs_stats=stats), jax.random.PRNGKey(2))
-    return state.replay, stats, traj
+    return state.replay, stats, traj, state.env_state
 
 
-def _model_and_learn(method, shared, *extra):
+class _ResetTo:
+    """The env as `trainer_lib.init` sees it, whose reset returns a given state: init then
+    compiles no physics (the model and learning phases read no env state)."""
+
+    def __init__(self, env, state):
+        self.observation_size, self.action_size = env.observation_size, env.action_size
+        self.state = state
+
+    def reset(self, key):
+        del key
+        return self.state
+
+
+def _model_and_learn(shared, method, *extra):
     """One jitted model phase + learning phase (intrinsic reward, PPO, meta-step) of `method`
     on the shared rollout; returns states before/after, the r_int of the batch and metrics."""
-    buf, stats, traj = shared
+    buf, stats, traj, env_state = shared
     cfg = _cfg(method, *extra)
-    trainer = trainer_lib.make_trainer(cfg)
+    spec = trainer_lib.make_spec(cfg)
     mod = intrinsic.make(cfg, traj.raw_obs.shape[-1], traj.env_action.shape[-1])
-    spec = trainer.meta_spec
 
     def step(state, key):
         key_model, key_learn = jax.random.split(key)
-        state, model_metrics = trainer.phases.model(state, key_model)
+        state, model_metrics = trainer_lib.model_phase(spec, state, key_model)
         inputs = mod.reward_input(state.intrinsic, traj, state.obs_stats)
-        f = spec.fuse(mod.meta_params(state.intrinsic), inputs)
-        r_int = meta.normalize_intrinsic(f) if spec.normalize else f
-        after, learn_metrics = trainer.phases.learn(state, traj, key_learn)
+        f = spec.meta.fuse(mod.meta_params(state.intrinsic), inputs)
+        r_int = meta.normalize_intrinsic(f) if spec.meta.normalize else f
+        after, learn_metrics = trainer_lib.learn_phase(spec, state, traj, key_learn)
         return state, after, r_int, inputs, {**model_metrics, **learn_metrics}
 
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    state = state._replace(replay=buf, obs_stats=stats, iteration=jnp.ones((), jnp.int32))
+    first = jax.tree.map(lambda x: x[0], env_state)
+    init = functools.partial(trainer_lib.init, spec._replace(env=_ResetTo(spec.env, first)))
+    state = jax.jit(init)(jax.random.PRNGKey(0))
+    state = state._replace(
+        replay=buf, obs_stats=stats, env_state=env_state, iteration=jnp.ones((), jnp.int32)
+    )
     before = state
     modelled, after, r_int, inputs, metrics = jax.jit(step)(state, jax.random.PRNGKey(5))
     return mod, before, modelled, after, r_int, inputs, jax.device_get(metrics)
 
 
+@pytest.fixture(scope="module")
+def model_and_learn(shared_rollout):
+    """`_model_and_learn` on the shared rollout, once per (method, *overrides)."""
+    return functools.cache(functools.partial(_model_and_learn, shared_rollout))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("method", METHODS)
-def test_one_iteration_of_each_method(method, shared_rollout):
-    mod, before, modelled, after, r_int, _, metrics = _model_and_learn(method, shared_rollout)
+def test_one_iteration_of_each_method(method, shared_rollout, model_and_learn):
+    mod, before, modelled, after, r_int, _, metrics = model_and_learn(method)
     t, e = shared_rollout[2].reward.shape
     assert r_int.shape == (t, e) and np.all(np.isfinite(r_int))
     for k, v in metrics.items():
@@ -398,9 +421,9 @@ def test_one_iteration_of_each_method(method, shared_rollout):
 
 
 @pytest.mark.slow
-def test_surprise_equals_amf_with_one_model(shared_rollout):
-    _, _, m_s, a_s, r_s, in_s, _ = _model_and_learn("surprise", shared_rollout)
-    _, _, m_a, a_a, r_a, in_a, _ = _model_and_learn("amf", shared_rollout, "method.num_models=1")
+def test_surprise_equals_amf_with_one_model(model_and_learn):
+    _, _, m_s, a_s, r_s, in_s, _ = model_and_learn("surprise")
+    _, _, m_a, a_a, r_a, in_a, _ = model_and_learn("amf", "method.num_models=1")
     assert in_s.shape[0] == 1
     np.testing.assert_allclose(in_s, in_a, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(r_s, r_a, rtol=1e-5, atol=1e-6)
@@ -413,11 +436,13 @@ def test_surprise_equals_amf_with_one_model(shared_rollout):
 
 
 @pytest.mark.slow
-def test_module_full_iteration_with_physics():
+def test_module_full_iteration():
     """The pytree meta-parameter η through the whole jitted iteration (warm-up + training),
     and the same three iterations with the whole `replay_capacity` buffer instead of the one
-    rollout the module keeps (it reads none): every other leaf of the state ends equal."""
-    cfg = _cfg("module")
+    rollout the module keeps (it reads none): every other leaf of the state ends equal. On the
+    toy env: the module's phases on real Hopper physics are in test_one_iteration_of_each_method.
+    """
+    cfg = _cfg("module", env="toy")
     trainer = trainer_lib.make_trainer(cfg)
     step = jax.jit(trainer.iteration)
     s0 = jax.jit(trainer.init)(jax.random.PRNGKey(0))

@@ -3,7 +3,9 @@ run at once deadlock XLA's thread pool on a 2-core machine: `method=amf num_seed
 its init, both pool threads waiting inside lapack_sgeqrf (the QR of
 `jax.nn.initializers.orthogonal`, which the dynamics models used). The trainer's init and
 iteration of every method, vmapped over seeds, may hold only MJX's own Cholesky
-factorisation and solve (`potrf`, `trsm`: the mass matrix in the physics step)."""
+factorisation and solve (`potrf`, `trsm`: the mass matrix in the physics step). The inits are
+lowered on the toy env, which has no physics: there they may hold none; MJX's own calls are
+checked on Hopper's iteration, whose reset-pool refresh runs the reset's physics too."""
 
 import re
 
@@ -22,8 +24,8 @@ def _lapack_calls(text: str) -> set[str]:
     return {name[1:] for name in re.findall(r"@lapack_([a-z]+)_ffi", text)}
 
 
-def _lowered(method: str, part: str) -> str:
-    cfg = train.load_config(["env=hopper", f"method={method}", "preset=smoke", "num_seeds=2"])
+def _lowered(method: str, part: str, env: str = "hopper") -> str:
+    cfg = train.load_config([f"env={env}", f"method={method}", "preset=smoke", "num_seeds=2"])
     tr = trainer.make_trainer(cfg)
     keys = jax.vmap(jax.random.PRNGKey)(np.arange(2))
     init = jax.vmap(tr.init)
@@ -33,8 +35,8 @@ def _lowered(method: str, part: str) -> str:
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_init_calls_no_lapack_but_mjx_cholesky(method):
-    assert _lapack_calls(_lowered(method, "init")) <= MJX_OWN
+def test_init_calls_no_lapack(method):
+    assert _lapack_calls(_lowered(method, "init", env="toy")) == set()
 
 
 def test_amf_iteration_calls_no_lapack_but_mjx_cholesky():

@@ -2,7 +2,8 @@
 
 The one-device side is the shared tiny AMF run of conftest.py (compiled in this process); the
 two-device side runs in a subprocess with 2 forced host devices, started first so that the two
-compiles overlap on the CI's two cores.
+compiles overlap on the CI's two cores. Both run the toy env: XLA's partitioning of the MJX
+physics step over devices is tested nowhere else.
 """
 
 import json
@@ -11,6 +12,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import numpy as np
 import pytest
 
@@ -23,7 +25,7 @@ SCRIPT = textwrap.dedent(
     from amf_jax import parallel, train, trainer as trainer_lib
 
     assert jax.device_count() == 2, jax.devices()
-    cfg = train.load_config(["env=hopper", "method=amf", "preset=smoke"])
+    cfg = train.load_config(["env=toy", "method=amf", "preset=smoke", "env.episode_length=50"])
     cfg = dataclasses.replace(cfg, warmup_batches=1, total_steps=2 * cfg.batch_size)
     trainer = trainer_lib.make_trainer(cfg)
     state = parallel.place(jax.jit(trainer.init)(jax.random.PRNGKey(0)), 2)
@@ -41,7 +43,12 @@ SCRIPT = textwrap.dedent(
 
 
 def test_two_devices_match_one_device(request):
-    env = dict(os.environ)
+    env = {
+        **os.environ,  # the persistent cache of conftest.py serves the subprocess too
+        "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir,
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    }
     env["XLA_FLAGS"] = (
         env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     ).strip()

@@ -13,12 +13,15 @@ import sys
 import jax
 import numpy as np
 import pytest
+import test_install
 
 from amf_jax import render
 
-pytestmark = pytest.mark.slow
-# The smoke config of tests/test_runs.py, so the two share one compiled chunk program.
-ARGS = ["env=hopper", "method=amf", "preset=smoke", "total_steps=5120"]
+pytestmark = [pytest.mark.slow, pytest.mark.compile_bound]  # as test_install: one program
+# The Hopper run of tests/test_install.py (same program: one of the two compiles it); the
+# viewer needs real physics, not a trained policy.
+ARGS = test_install.HOPPER_SMOKE
+XDIST_GROUP = test_install.XDIST_GROUP
 HOPPER_BODIES = ("torso", "thigh", "leg", "foot")
 
 
@@ -71,7 +74,7 @@ def test_page_is_self_contained_and_states_the_return(rendered):
     assert printed, stdout
     shown = re.search(r'<b id="amf-return">(-?[\d.]+)</b> over (\d+) steps', text)
     assert shown.groups() == printed.groups()
-    assert "checkpoint iteration 42" in text
+    assert "checkpoint iteration 3" in text  # the run's last: 1 warm-up + 2 training
 
 
 def test_episode_is_the_deterministic_policy_and_its_return(rendered):

@@ -1,7 +1,10 @@
 """Runs that survive: real signals to real `python -m amf_jax.train` processes, resume, NaN guard.
 
-All runs share one smoke config (so one XLA compile, then the persistent cache in every
-subprocess): 2 warm-up + 40 training iterations of 128 env steps, chunks of 2 iterations.
+All runs but the num_seeds test's share one smoke config on the toy env (so one XLA compile,
+then the persistent cache in every subprocess): 2 warm-up + 40 training iterations of 128 env
+steps, chunks of 2 iterations. They no longer run Hopper's physics, which tests/test_envs.py
+(the env wrappers), tests/test_methods.py (each method family's iteration) and
+tests/test_install.py (a CLI training run) cover.
 """
 
 import io
@@ -23,12 +26,15 @@ from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 
 # checkpoint_minutes=0: a checkpoint at every chunk boundary, not every 5 minutes.
-ARGS = ["env=hopper", "method=amf", "preset=smoke", "total_steps=5120", "checkpoint_minutes=0"]
+ARGS = ["env=toy", "method=amf", "preset=smoke", "total_steps=5120", "checkpoint_minutes=0"]
+# test_num_seeds_trains_each_seed_as_its_own_run's: 2 warm-up + 16 training iterations.
+SEEDS_ARGS = [a.replace("total_steps=5120", "total_steps=2048") for a in ARGS]
+SEEDS_TOTAL = 18
 TOTAL = 42  # iterations, warm-up included
 # (rtol, atol) of seed 0 of a num_seeds=2 run against the one-seed run (alpha crosses zero).
 CLOSE = {
     "episode_return": (1e-3, 0),
-    "amf/alpha": (0, 5e-4),
+    "amf/alpha": (0, 5e-5),  # toy's α stays within ±3e-4 over these 16 iterations
     "ppo/value_loss": (1e-2, 0),
     "model/nll": (1e-3, 0),
 }
@@ -117,23 +123,27 @@ def test_reference_run_writes_rows_checkpoints_and_run_info(reference):
 
 
 @pytest.mark.slow
-def test_num_seeds_trains_each_seed_as_its_own_run(reference, tmp_path):
+def test_num_seeds_trains_each_seed_as_its_own_run(tmp_path):
+    """16 training iterations, not the reference's 40: toy's model NLL crosses zero near
+    iteration 27 and its value loss dips towards it, where CLOSE's relative tolerances would
+    measure rounding that has grown over the run (Hopper's values never cross zero)."""
     run_dir = tmp_path / "seeds"
-    proc = _cli(*ARGS, "num_seeds=2", f"run_dir={run_dir}")
+    proc = _cli(*SEEDS_ARGS, "num_seeds=2", f"run_dir={run_dir}")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = _rows(run_dir)
     seed0, seed1 = ([r for r in rows if r["seed"] == s] for s in (0, 1))
     assert [r["iteration"] for r in seed0] == [r["iteration"] for r in seed1]
-    assert [r["iteration"] for r in seed0] == list(range(3, TOTAL + 1))
-    assert seed0[-1]["env_steps"] == seed1[-1]["env_steps"] == 5120
-    # Seed 0 of the pair is the one-seed run of seed 0 (the reference), up to the float
-    # rounding of batched kernels; seed 1 is another run, the one-seed run of seed 1: seed i
-    # of a run is cfg.seed + i, which experiments.SEED_HALVES relies on (five seeds from 5 are
-    # seeds 5-9 of ten from 0).
-    one = tmp_path / "seed1"
-    proc = _cli(*ARGS, "seed=1", f"run_dir={one}")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    want, want1 = _rows(reference), _rows(one)
+    assert [r["iteration"] for r in seed0] == list(range(3, SEEDS_TOTAL + 1))
+    assert seed0[-1]["env_steps"] == seed1[-1]["env_steps"] == 2048
+    # Seed 0 of the pair is the one-seed run of seed 0, up to the float rounding of batched
+    # kernels; seed 1 is another run, the one-seed run of seed 1: seed i of a run is
+    # cfg.seed + i, which experiments.SEED_HALVES relies on (five seeds from 5 are seeds 5-9
+    # of ten from 0).
+    zero, one = tmp_path / "seed0", tmp_path / "seed1"
+    for seed, one_run in ((0, zero), (1, one)):
+        proc = _cli(*SEEDS_ARGS, f"seed={seed}", f"run_dir={one_run}")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    want, want1 = _rows(zero), _rows(one)
     assert {r["seed"] for r in want1} == {1}
     for key in ("episode_return", "amf/alpha", "ppo/value_loss", "model/nll"):
         ref, ref1 = (np.array([r[key] for r in one_run], dtype=float) for one_run in (want, want1))
@@ -141,7 +151,9 @@ def test_num_seeds_trains_each_seed_as_its_own_run(reference, tmp_path):
         for lane, single in ((seed0, ref), (seed1, ref1)):
             got = np.array([r[key] for r in lane], dtype=float)
             np.testing.assert_allclose(got, single, rtol=rtol, atol=atol, err_msg=key)
-        assert not np.allclose([r[key] for r in seed1], ref, rtol=rtol, atol=atol), key
+        # equal_nan: rows before the first episode ends (None: NaN) are no difference.
+        other = np.array([r[key] for r in seed1], dtype=float)
+        assert not np.allclose(other, ref, rtol=rtol, atol=atol, equal_nan=True), key
 
 
 @pytest.mark.slow

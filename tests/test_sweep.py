@@ -1,9 +1,10 @@
 """Sweeps (amf_jax/sweep.py): the grid, bad sweeps, and variant i seed s == the single run.
 
-The runs share one small PPO program (smoke preset, 2 warm-up + 4 training iterations of 128
-env steps; 2 variants of ppo.policy_lr x 2 seeds): an uninterrupted sweep, the same sweep
-stopped after its first training chunk and resumed (the persistent compile cache serves it),
-and the single run of variant 1 seed 1 (a second compile).
+The runs share one small PPO program on the toy env (smoke preset, 2 warm-up + 4 training
+iterations of 128 env steps; 2 variants of ppo.policy_lr x 2 seeds): an uninterrupted sweep,
+the same sweep stopped after its first training chunk and resumed (the persistent compile cache
+serves it), and the single run of variant 1 seed 1 (a second compile). MJX physics is not
+compiled here: tests/test_envs.py and tests/test_methods.py run it.
 """
 
 import dataclasses
@@ -22,8 +23,17 @@ from amf_jax import trainer as trainer_lib
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
 
 LRS = ("0.0003", "0.003")
-SWEEP = ["-m", f"ppo.policy_lr={','.join(LRS)}", "num_seeds=2", "method=ppo", "preset=smoke"]
-SMALL = ["total_steps=512", "progress=off"]  # 2 warm-up + 4 training iterations, chunks of 2
+SWEEP = [
+    "-m",
+    f"ppo.policy_lr={','.join(LRS)}",
+    "num_seeds=2",
+    "env=toy",
+    "method=ppo",
+    "preset=smoke",
+]
+# 2 warm-up + 4 training iterations, chunks of 2. Toy episodes run to the time limit: at 50
+# they end inside the run, so every row has an episode_return.
+SMALL = ["total_steps=512", "env.episode_length=50", "progress=off"]
 WALL_CLOCK = ("sps", "compile_s")
 # (rtol, atol): a lane of the vmapped sweep against the unbatched single run (float rounding
 # of batched kernels only; the two variants differ by far more).
@@ -101,13 +111,14 @@ def test_bad_sweep_is_one_line_naming_the_key_and_exit_2(args, key, words, tmp_p
     assert not run_dir.exists()  # nothing written before the whole sweep is known good
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("method", ["amf", "curiosity"])
 def test_every_sweepable_key_traces_inside_one_program(method):
     """Every SWEEPABLE key swept at once: the iteration traces with those floats as tracers
     (a Python comparison or float() on one of them would raise here). amf reads the trust
     region's and α's keys, curiosity the Adam models' (adam_lr, forward_weight)."""
-    base = train_lib.load_config([f"method={method}", "preset=smoke", "method.meta_lr=0.01"])
+    base = train_lib.load_config(
+        ["env=toy", f"method={method}", "preset=smoke", "method.meta_lr=0.01"]
+    )
     scaled = lambda f: {k: float(sweep._get(base, k)) * f for k in sweep.SWEEPABLE}  # noqa: E731
     cfgs = [config_lib.validate(sweep.substitute(base, scaled(f))) for f in (1.0, 0.5)]
     lanes = sweep.make_lanes(cfgs, list(sweep.SWEEPABLE))
@@ -157,7 +168,7 @@ def test_sweep_writes_a_run_dir_per_variant_and_sweep_json(swept):
 @pytest.mark.slow
 def test_variant_1_seed_1_is_the_single_run_of_its_values(swept, tmp_path):
     cfg = train_lib.load_config(
-        [f"ppo.policy_lr={LRS[1]}", "seed=1", "method=ppo", "preset=smoke", *SMALL]
+        [f"ppo.policy_lr={LRS[1]}", "seed=1", "env=toy", "method=ppo", "preset=smoke", *SMALL]
     )
     cfg = dataclasses.replace(cfg, run_dir=str(tmp_path / "single"))
     train_lib.train(cfg, verbose=False)

@@ -1,4 +1,6 @@
-"""One real smoke iteration of the trainer on MJX Hopper, vmapped seeds (CLI runs: test_runs)."""
+"""The trainer's logic on smoke AMF runs of the toy env: warm-up, metrics, the 1-step snapshot,
+eq. 15, one compile, vmapped seeds. MJX physics is not stepped here: the env wrappers on it are
+tested in test_envs.py, one iteration per method family in test_methods.py."""
 
 import dataclasses
 
