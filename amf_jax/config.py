@@ -72,6 +72,9 @@ class MethodConfig:
     meta_eps: float = 1e-5  # Adam's epsilon for alpha (LIRPG's meta-optimiser)
     meta_clip: float = 0.5  # global-norm clip of the alpha gradient (LIRPG); 0 = none
     meta_normalizer: str = "hold"  # eq. 16's denominator inside J: hold | differentiate
+    # Beyond the paper (docs/design.md); the defaults are the paper's.
+    center: float = 0.0  # c: eq. 16's numerator f - c * mean f (1: the bonus has batch mean 0)
+    ensemble_weight: float = 1.0  # w: r^j = w (log q_j - log gamma_j) + learning progress
     model_target: str = "next"
     model: dynamics.DynamicsConfig = dataclasses.field(default_factory=dynamics.DynamicsConfig)
     # Baselines (amf_jax/intrinsic/, configs/method/*.yaml say which method reads what).
@@ -155,6 +158,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     if cfg.method.meta_clip < 0:
         raise ConfigError("method.meta_clip", f"must be >= 0, got {cfg.method.meta_clip}")
     _positive("method.model.out_init_scale", cfg.method.model.out_init_scale)
+    for key in ("center", "ensemble_weight"):
+        value = getattr(cfg.method, key)
+        if not 0.0 <= value <= 1.0:
+            raise ConfigError(f"method.{key}", f"must be in [0, 1], got {value}")
     _choice("progress", cfg.progress, ("auto", "bar", "lines", "off"))
     for key in (
         "num_seeds",

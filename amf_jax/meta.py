@@ -13,6 +13,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from amf_jax import ppo
@@ -64,6 +65,8 @@ class MetaSpec:
     normalizer = "differentiate": the gradient flows through eq. 16's denominator
     max(|mean f|, 1); "hold": that denominator is a constant (stop-gradient), so while
     |mean f| > 1 the meta-gradient still sees the bonus's level, not only its shape.
+    center = c ∈ [0, 1] (`method.center`, beyond the paper; 0 is eq. 16): the numerator is
+    f − c·mean f, its mean differentiated under either normalizer (`normalize_intrinsic`).
     """
 
     policy_apply: Callable
@@ -79,27 +82,39 @@ class MetaSpec:
     inner: str = "adam"
     inner_lr: float = 3e-4
     normalizer: str = "differentiate"  # the trainer passes method.meta_normalizer (default hold)
+    center: float = 0.0  # the trainer passes method.center (default 0: eq. 16 as published)
 
 
 NORMALIZERS = ("differentiate", "hold")
 
 
-def normalize_intrinsic(f: jax.Array, hold: bool = False) -> jax.Array:
+def normalize_intrinsic(f: jax.Array, hold: bool = False, center: Any = 0.0) -> jax.Array:
     """Eq. 16: r_int = f / max(|mean over the batch of f|, 1). [T, E] -> [T, E].
 
     hold: no gradient through the denominator (its value is unchanged).
+    center: c (a float, or a tracer in a sweep): r_int = (f − c·mean f) / max(|mean f|, 1),
+    so that at c = 1 the bonus has batch mean 0 and pays nothing for the length of an episode
+    (beyond the paper). The mean in the numerator is differentiated under `hold`
+    too: only the denominator is held. A Python 0 (the default) is eq. 16's code exactly.
     """
-    denominator = jnp.maximum(jnp.abs(jnp.mean(f)), 1.0)
-    return f / (jax.lax.stop_gradient(denominator) if hold else denominator)
+    mean = jnp.mean(f)
+    denominator = jnp.maximum(jnp.abs(mean), 1.0)
+    numerator = f if _is_zero(center) else f - center * mean
+    return numerator / (jax.lax.stop_gradient(denominator) if hold else denominator)
+
+
+def _is_zero(x: Any) -> bool:
+    """Whether x is a Python (or NumPy) number equal to 0; a tracer is not."""
+    return isinstance(x, int | float | np.number) and x == 0
 
 
 def normalized(f: jax.Array, spec: MetaSpec) -> jax.Array:
-    """The fused reward f [T, E] after eq. 16 as `spec` says (normalize, normalizer)."""
+    """The fused reward f [T, E] after eq. 16 as `spec` says (normalize, normalizer, center)."""
     if not spec.normalize:
         return f
     if spec.normalizer not in NORMALIZERS:
         raise ValueError(f"normalizer must be one of {NORMALIZERS}, got {spec.normalizer!r}")
-    return normalize_intrinsic(f, hold=spec.normalizer == "hold")
+    return normalize_intrinsic(f, hold=spec.normalizer == "hold", center=spec.center)
 
 
 def intrinsic_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:

@@ -92,6 +92,8 @@ SWEEPABLE = (
     "method.model.cg_damping",
     "method.model.adam_lr",
     "method.model.out_init_scale",
+    "method.center",
+    "method.ensemble_weight",
 )
 NOT_SWEEPABLE = ("seed", *config_lib.HOST_KEYS)
 

@@ -215,6 +215,7 @@ def make_spec(cfg: config_lib.TrainConfig) -> Spec:
         inner=cfg.method.meta_inner,
         inner_lr=pcfg.policy_lr,
         normalizer=cfg.method.meta_normalizer,
+        center=cfg.method.center,
     )
     return Spec(
         cfg=cfg,

@@ -235,6 +235,42 @@ SWEEPS.update(
     }
 )
 
+# Issue 52, beyond the paper: take the survival reward out of the bonus. Eq. 16's bonus has
+# batch mean 1 whenever |mean f| > 1 (AMF's ensemble term keeps it there), β per step for
+# staying alive; `method.center=1` subtracts the batch mean (r_int = (f − mean f) / max(|mean
+# f|, 1)), `method.ensemble_weight=0` fuses the models' learning progress alone. At the 3M
+# protocol on seeds 0-9 with Table 1's β, all of one env on one platform: AMF as one program
+# of the 2 × 2 grid c ∈ {0, 1} × w ∈ {1, 0} (40 lanes; variants 0-3 are (c, w) = (0, 1),
+# (0, 0), (1, 1), (1, 0)), Surprise as one program of c ∈ {0, 1} (20 lanes), and PPO (the
+# CPU's `<env>_ppo_3m` again, on the platform of the other two: `<env>_ppo_3m_gpu`).
+CENTER = {}
+for _env in ("hopper", "walker2d"):
+    CENTER[f"center_{_env}_amf"] = (
+        "-m",
+        *PROTOCOL,
+        f"env={_env}",
+        "method=amf",
+        "method.center=0,1",
+        "method.ensemble_weight=1,0",
+    )
+    CENTER[f"center_{_env}_surprise"] = (
+        "-m",
+        *PROTOCOL,
+        f"env={_env}",
+        "method=surprise",
+        "method.center=0,1",
+    )
+    EXPERIMENTS[f"{_env}_ppo_3m_gpu"] = EXPERIMENTS[f"{_env}_ppo_3m"]
+# The same two programs at 1M (PAPER's schedules), beside `<env>_ppo_gpu` (the 1M PPO of one
+# H100): what fits where the device time does not hold the 3M programs.
+CENTER.update(
+    {
+        name.replace("center_", "center1m_"): ("-m", *PAPER, *args[1 + len(PROTOCOL) :])
+        for name, args in CENTER.items()
+    }
+)
+SWEEPS.update(CENTER)
+
 
 def select_variant(sweep_dir: Path, seeds=None) -> dict:
     """The variant of a finished β sweep with the highest mean final return over its seeds

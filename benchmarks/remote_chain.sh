@@ -45,6 +45,10 @@ if [ -d /tmp/r/runs ]; then
   cp /tmp/r/orch.log $OUT/
   for d in /tmp/r/runs/*/; do echo "== $d"; tail -2 $d/log.txt; done > $OUT/tails.txt 2>&1
   tar -czf $OUT/r.tar.gz -C /tmp/r --exclude=checkpoints --exclude=tb runs
+  # Files over 16 MiB do not come back: split (join here with `cat r.tar.gz.part* > r.tar.gz`).
+  if [ $(stat -c %s $OUT/r.tar.gz) -gt 15000000 ]; then
+    split -b 15000000 $OUT/r.tar.gz $OUT/r.tar.gz.part && rm $OUT/r.tar.gz
+  fi
   cat $OUT/orch.log; tail -c 2500 $OUT/tails.txt
 fi
 tail -c 2500 /tmp/scaling_log.txt 2>/dev/null

@@ -32,6 +32,9 @@ finished, and the β each sweep not yet whole still has to run.
 Platform checks (`PLATFORM_CHECKS`): `<!-- table:platform_<name> -->` gets one paragraph
 comparing two runs of one program and seeds made on two platforms row by row
 (`platform_rows`).
+
+Beyond the paper (issue 52): `<!-- table:beyond_<env>_<budget> -->` gets the arms of the
+centring and ensemble-weight runs and their claims rows, from `report_beyond.py`.
 """
 
 import argparse
@@ -859,8 +862,11 @@ def _sweep_sections(text: str, runs: Path) -> str:
     """REPORT.md with each `beta_<env>` table rewritten (the variants' rows), the chosen
     β's runs in `beta_<env>_chosen` (Welch's p against AMF's), the β sensitivity sweeps in
     `sens_<env>` and how many of their runs are in, `sens_progress`, and each platform check
-    (`PLATFORM_CHECKS`, `platform_rows`); a section without its markers is named on stderr."""
-    tables = {"sens_progress": sensitivity_progress(runs)}
+    (`PLATFORM_CHECKS`, `platform_rows`), and the "Beyond the paper" tables
+    (`report_beyond.tables`); a section without its markers is named on stderr."""
+    import report_beyond  # here: it imports this module for the helpers it shares
+
+    tables = {"sens_progress": sensitivity_progress(runs), **report_beyond.tables(runs)}
     tables.update({m: platform_rows(runs / a, runs / b) for m, (a, b) in PLATFORM_CHECKS.items()})
     for env in BETA_ENVS:
         sweeps = [n for n in experiments.SWEEPS if n.startswith(f"beta_{env}_")]

@@ -7,6 +7,10 @@ r^j = log Σ_i q_i P_φi^(l)(s'|s,a) − log P_φj^(l−1)(s'|s,a), fused by the
 `method.fusion`: "alpha" (α meta-learned), "fixed" (α held at `method.alpha_init`), or the
 static "min", "mean", "max" of the r^j (Fig. 3b). The ensemble part (:func:`kld_ensemble`)
 is shared with `surprise` (K = 1) and `amf_nn` (a fusion network instead of the α-mean).
+
+`method.ensemble_weight` w ∈ [0, 1] (beyond the paper) weighs the first part of
+r^j = w·[log q_j − log γ_j] + [log P_φj^(l) − log P_φj^(l−1)] (:func:`weighted_inputs`);
+w = 1 is eq. 15, w = 0 fuses the K models' learning progress alone.
 """
 
 from collections.abc import Callable
@@ -14,6 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from amf_jax import dynamics, fusion, networks, replay, running_stats
 from amf_jax.intrinsic import common
@@ -56,11 +61,28 @@ def traj_io(traj, stats: running_stats.RunningStats, target: str):
     return model_io(f(traj.raw_obs), f(traj.env_action), f(traj.raw_next_obs), stats, target)
 
 
+def weighted_inputs(mixture: jax.Array, log_p: jax.Array, log_p_prev: jax.Array, w) -> jax.Array:
+    """r^j = w·[log q_j − log γ_j] + [log P_φj^(l) − log P_φj^(l−1)], [K, B].
+
+    mixture: log P_K^(l) [B]; log_p, log_p_prev: log P_φj^(l), log P_φj^(l−1) [K, B]; w: a
+    float or a tracer (a sweep's lane). log q_j − log γ_j = log P_K^(l) − log P_φj^(l), so at
+    w = 1 this is eq. 15's log P_K^(l) − log P_φj^(l−1), computed as eq. 15 is (bit for bit:
+    a Python 1 returns it, a traced 1 selects it).
+    """
+    r_j = mixture[None] - log_p_prev
+    if isinstance(w, int | float | np.number) and w == 1:
+        return r_j
+    parts = w * (mixture[None] - log_p) + (log_p - log_p_prev)
+    return jnp.where(w == 1, r_j, parts)
+
+
 def kld_ensemble(cfg, obs_size: int, action_size: int, k: int) -> KLDEnsemble:
-    """The K-model Gaussian ensemble of eq. 10–11 and the r^j of eq. 15."""
+    """The K-model Gaussian ensemble of eq. 10–11 and the r^j of eq. 15 (with the ensemble
+    term weighted by `method.ensemble_weight`, :func:`weighted_inputs`)."""
     mcfg = cfg.method.model
     mcfg = type(mcfg)(**{**mcfg.__dict__, "num_models": k})
     target = cfg.method.model_target
+    weight = cfg.method.ensemble_weight
 
     def init(key):
         # q strongly typed in JAX's default float (float64 under jax_enable_x64): a weak type
@@ -92,20 +114,20 @@ def kld_ensemble(cfg, obs_size: int, action_size: int, k: int) -> KLDEnsemble:
         return log_p, mixture, dynamics.log_probs(state.prev_models, x, y)
 
     def reward_input(state, traj, obs_stats):
-        _, mixture, log_p_prev = log_likelihoods(state, traj, obs_stats)
-        r_j = mixture[None] - log_p_prev
+        log_p, mixture, log_p_prev = log_likelihoods(state, traj, obs_stats)
+        r_j = weighted_inputs(mixture, log_p, log_p_prev, weight)
         return jax.lax.stop_gradient(r_j.reshape((k,) + traj.reward.shape))
 
     def diagnostics(state, traj, obs_stats):
         """What drives the bonus: r^j (eq. 15) = [log q_j − log γ_j] + [log P_φj^(l) −
         log P_φj^(l−1)], γ_j = q_j P_φj^(l) / P_K^(l) the responsibility of model j; the
         first part says how much of the batch model j loses to the mixture, the second its
-        learning progress. Batch means, [K] each, and the fraction of steps on which r^j is
-        the largest of the K."""
+        learning progress. Batch means, [K] each (unweighted by `method.ensemble_weight`), and
+        the fraction of steps on which r^j (weighted, as fused) is the largest of the K."""
         log_p, mixture, log_p_prev = log_likelihoods(state, traj, obs_stats)
         ensemble_term = mixture[None] - log_p  # = log q_j − log γ_j
         progress = log_p - log_p_prev
-        r_j = mixture[None] - log_p_prev
+        r_j = weighted_inputs(mixture, log_p, log_p_prev, weight)
         largest = jax.nn.one_hot(jnp.argmax(r_j, axis=0), k, axis=0)
         return jax.lax.stop_gradient(
             {

@@ -10,6 +10,8 @@ meta_eps: 1.0e-5             # alpha's Adam epsilon (LIRPG's meta-optimiser; opt
 meta_clip: 0.5               # global-norm clip of alpha's gradient (LIRPG); 0 = none
 meta_normalizer: hold        # eq. 16's denominator inside J: hold (stop-gradient; chosen on the
                              # issue 18 runs, REPORT section 5) | differentiate (first version)
+center: 0.0                  # c in [0, 1]: eq. 16 as (f - c mean f) / max(|mean f|, 1); 0 = paper
+ensemble_weight: 1.0         # w in [0, 1]: r^j = w (log q_j - log gamma_j) + progress; 1 = eq. 15
 model_target: next           # model target: next (normalised s') | delta (normalised s' - s)
 model:                       # eq. 10 and App. D
   hidden: [64, 64]
