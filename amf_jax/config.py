@@ -105,6 +105,7 @@ class TrainConfig:
     # Host-loop keys (train.py): they change how a run is kept and shown, not what it computes,
     # so a resume may change them (HOST_KEYS).
     resume: str = ""  # a run directory to continue from its latest checkpoint
+    overwrite: bool = False  # a fresh run may replace the run that run_dir holds
     checkpoint_every: int = 1  # chunks between checkpoints (one is also written at the end)
     checkpoint_minutes: float = 5.0  # and wall-clock minutes between them (train.py)
     keep_checkpoints: int = 3
@@ -126,6 +127,7 @@ class TrainConfig:
 HOST_KEYS = (
     "run_dir",
     "resume",
+    "overwrite",
     "checkpoint_every",
     "checkpoint_minutes",
     "keep_checkpoints",

@@ -57,14 +57,14 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from amf_jax import checkpoint, networks, parallel
+from amf_jax import checkpoint, networks, parallel, rundir
 from amf_jax import config as config_lib
 from amf_jax import logging as log_lib
 from amf_jax import train as train_lib
 from amf_jax import trainer as trainer_lib
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
-SWEEP_FILE = "sweep.json"
+SWEEP_FILE = rundir.SWEEP_FILE
 
 # Floats that only enter the computation as numbers (traced through optax schedules, the
 # losses, the trust region and the initialisers): one program for all their variants.
@@ -313,6 +313,16 @@ def run(argv: list[str], verbose: bool = True, stop_after: int | None = None) ->
         raise config_lib.ConfigError(
             "keep_checkpoints", "must be >= 1 in a sweep (its programs resume from checkpoints)"
         )
+    run_dir = plan_.run_dir
+    if not resuming:
+        for path in (run_dir, *(cfg.run_dir for cfg in plan_.configs)):
+            rundir.check_fresh(Path(path), plan_.configs[0].overwrite)
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    with rundir.lock(Path(run_dir)):
+        return _run_sweep(plan_, first_argv, verbose, stop_after, resuming)
+
+
+def _run_sweep(plan_, first_argv, verbose, stop_after, resuming) -> int:
     if not resuming:
         for cfg in plan_.configs:  # every variant's config.yaml at once: a resume reads them
             _write_config(cfg)
@@ -458,15 +468,15 @@ def _open(cfg, like) -> tuple[object, int, int | None]:
             shutil.rmtree(run_dir / name, ignore_errors=True)
         metrics.unlink(missing_ok=True)
         _write_config(cfg)
-        train_lib._write_run_info(run_dir, None)
+        rundir.write_run_info(run_dir, None)
         return None, 0, None
     step = checkpoint.latest_step(run_dir)
     if step is None:
         raise config_lib.ConfigError("resume", f"{run_dir} has no checkpoint")
     host, record = checkpoint.load(run_dir, like, step)
     done = int(record["iteration"])
-    train_lib._truncate_metrics(metrics, done)
-    train_lib._write_run_info(run_dir, done)
+    rundir.truncate_metrics(metrics, done)
+    rundir.write_run_info(run_dir, done)
     return host, done, int(record["env_steps"]) + 1
 
 

@@ -14,14 +14,10 @@ with `cfg = amf_jax.train.load_config(["env=hopper", "preset=smoke"])`.
 """
 
 import dataclasses
-import datetime
-import importlib.metadata
-import json
 import os
 import re
 import shutil
 import signal
-import subprocess
 import sys
 import textwrap
 import threading
@@ -35,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from amf_jax import checkpoint, parallel, progress
+from amf_jax import checkpoint, parallel, progress, rundir
 from amf_jax import config as config_lib
 from amf_jax import logging as log_lib
 from amf_jax import trainer as trainer_lib
@@ -77,6 +73,10 @@ def _check_keys(overrides: list[str], config_dir: Path) -> None:
     paths = config_lib.key_paths()
     for item in overrides:
         key, sep, value = item.partition("=")
+        if not sep and not key.startswith(("~", "--")):
+            raise config_lib.ConfigError(
+                key, "an override is key=value, e.g. env=ant or ppo.clip=0.3 (--help lists them)"
+            )
         if sep and key in GROUPS and value not in group_choices(key, config_dir):
             allowed = ", ".join(group_choices(key, config_dir))
             raise config_lib.ConfigError(key, f"unknown value {value!r}; allowed: {allowed}")
@@ -337,77 +337,6 @@ def check_resume(cfg: config_lib.TrainConfig) -> config_lib.TrainConfig:
     return dataclasses.replace(cfg, run_dir=str(run_dir))
 
 
-def _git_commit() -> str | None:
-    try:
-        root = Path(__file__).resolve().parent.parent
-        git = ["git", "-C", str(root)]
-        head = subprocess.run(
-            [*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
-        )
-        dirty = subprocess.run(
-            [*git, "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if head.returncode:
-        return None
-    return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-
-
-def _package_version() -> str:
-    """The installed distribution's version, or the package's own when run from a source tree."""
-    try:
-        return importlib.metadata.version("amf_jax")
-    except importlib.metadata.PackageNotFoundError:
-        import amf_jax
-
-        return amf_jax.__version__
-
-
-def _write_run_info(run_dir: Path, resumed_at: int | None) -> None:
-    """`run_info.json`: package version, git commit, devices; one entry per start of the run."""
-    path = run_dir / "run_info.json"
-    try:  # a damaged run_info.json (a kill while writing it) starts a new list
-        info = json.loads(path.read_text()) if resumed_at is not None and path.exists() else {}
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        info = {}
-    info.setdefault("starts", []).append(
-        {
-            "time": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            "resumed_at_iteration": resumed_at,
-            "amf_jax": _package_version(),
-            "git_commit": _git_commit(),
-            "jax": jax.__version__,
-            "devices": [str(d) for d in jax.devices()],
-            "argv": sys.argv,
-            "xla_flags": os.environ.get("XLA_FLAGS", ""),  # amf_jax.CPU_XLA_FLAG among them
-        }
-    )
-    path.write_text(json.dumps(info, indent=1) + "\n")
-
-
-def _row_iteration(line: str) -> float:
-    """A metrics.jsonl line's iteration; a line cut short by a kill counts as past the end."""
-    try:
-        return json.loads(line)["iteration"]
-    except (json.JSONDecodeError, KeyError, TypeError):
-        return float("inf")
-
-
-def _truncate_metrics(path: Path, iteration: int) -> int:
-    """Keep the rows up to `iteration` (those the checkpoint saw); returns how many were kept."""
-    if not path.exists():
-        return 0
-    kept = [line for line in path.read_text().splitlines() if _row_iteration(line) <= iteration]
-    tmp = path.with_suffix(".jsonl.tmp")
-    tmp.write_text("".join(line + "\n" for line in kept))
-    os.replace(tmp, path)
-    return len(kept)
-
-
 class _Signals:
     """SIGINT/SIGTERM set a flag the host loop reads between chunks; a second one of the same
     signal acts at once (KeyboardInterrupt / termination). Only in the main thread."""
@@ -502,10 +431,20 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
     unreadable checkpoint checkpoint.CheckpointError.
     """
     cfg = check_resume(cfg)
+    if not cfg.resume:
+        rundir.check_fresh(Path(cfg.run_dir), cfg.overwrite)
     run_dir = _prepare_run_dir(cfg)
+    with rundir.lock(run_dir):
+        return _train(cfg, run_dir, verbose)
+
+
+def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool) -> dict:
     trainer = trainer_lib.make_trainer(cfg)
     metrics_path = run_dir / "metrics.jsonl"
     resume_step = checkpoint.latest_step(run_dir) if cfg.resume else None
+    if resume_step is not None and resume_step >= trainer.total_iterations:
+        print(f"amf_jax.train: {run_dir} is complete (iteration {resume_step}); nothing to run")
+        return {}
     if resume_step is None:  # a fresh run: nothing of an earlier run in this folder survives
         for name in (checkpoint.CHECKPOINT_DIR, checkpoint.DAMAGED_DIR, "tb"):
             shutil.rmtree(run_dir / name, ignore_errors=True)
@@ -531,9 +470,9 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
                 file=sys.stderr,
             )
         done = int(record["iteration"])
-        _truncate_metrics(metrics_path, done)
+        rundir.truncate_metrics(metrics_path, done)
         purge = int(record["env_steps"]) + 1
-    _write_run_info(run_dir, resume_step)
+    rundir.write_run_info(run_dir, resume_step)
     show = progress.make(
         cfg.progress if verbose else "off",
         cfg.num_iterations * cfg.batch_size,
@@ -573,12 +512,19 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True) -> dict:
         mngr = checkpoint.manager(run_dir, cfg.keep_checkpoints) if cfg.keep_checkpoints else None
         writer = log_lib.JsonlWriter(str(metrics_path))
         board = log_lib.TensorBoardWriter(str(run_dir / "tb"), seeds, purge)
-        return _host_loop(cfg, compiled, state, done, compile_s, show, mngr, writer, board)
+        last = _host_loop(cfg, compiled, state, done, compile_s, show, mngr, writer, board)
     finally:
         show.close()
         for sink in (writer, board, mngr):
             if sink is not None:
                 sink.close()
+    if verbose:
+        print(
+            f"amf_jax.train: finished {run_dir} (iteration {total}); plot it with "
+            f"`python -m amf_jax.plot {run_dir}`, view it with `python -m amf_jax.render "
+            f"{run_dir}`"
+        )
+    return last
 
 
 def _host_loop(cfg, compiled, state, done, compile_s, show, mngr, writer, board) -> dict:
@@ -663,6 +609,7 @@ HELP_KEYS = (
     "run_dir",
     "log_every",
     "resume",
+    "overwrite",
     "checkpoint_every",
     "checkpoint_minutes",
     "keep_checkpoints",

@@ -391,6 +391,8 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
             if state == "finished":
                 print(f"[{time.time() - start:6.0f} s] skip  {name}: finished", flush=True)
                 continue
+            # --resume restarts a run without a checkpoint afresh: what it wrote is replaced.
+            restart = ["overwrite=true"] if resume and run_dir.exists() else []
             run_dir.mkdir(parents=True, exist_ok=True)
             if state == "resume":
                 mark = run_dir / SEGMENT_MARK  # left by a segment killed before wall.json
@@ -398,7 +400,8 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
                 overrides = [f"resume={run_dir}", "progress=lines", *extra]
             else:
                 overrides = _merge(
-                    overrides_of(name, out), [f"run_dir={run_dir}", "progress=lines", *extra]
+                    overrides_of(name, out),
+                    [f"run_dir={run_dir}", "progress=lines", *restart, *extra],
                 )
             cmd = [sys.executable, *program, *overrides]
             log = open(run_dir / "log.txt", "a" if state == "resume" else "w")
@@ -501,6 +504,7 @@ SWEEP_FILE = "sweep.json"  # amf_jax.sweep.SWEEP_FILE (not imported: jax takes s
 HOST_KEYS = (
     "run_dir",
     "resume",
+    "overwrite",
     "checkpoint_every",
     "checkpoint_minutes",
     "keep_checkpoints",

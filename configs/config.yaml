@@ -20,6 +20,7 @@ replay_capacity: 1100000     # App. D: 1.1M, FIFO (methods that read only their 
 warmup_batches: 40           # App. D: B = 40 batches of the initial policy before training
 log_every: 5                 # iterations per chunk (the warm-up's and the run's last may be shorter)
 resume: ""                   # a run directory: continue it from its latest checkpoint
+overwrite: false             # true: a fresh run may replace the run that run_dir holds
 checkpoint_every: 1          # at least this many chunks between checkpoints ...
 checkpoint_minutes: 5        # ... and this many minutes (0: every checkpoint_every chunks)
 keep_checkpoints: 3          # the newest N checkpoints are kept (0: none written at all)

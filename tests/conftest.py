@@ -66,16 +66,22 @@ def _compile_bound_module(request):
 # its two workers in collection order (pyproject.toml: --no-loadscope-reorder), so sorting the
 # long ones first lets both workers finish at about the same time.
 LONGEST_FIRST = (
+    "test_runs",
     "test_methods",
+    "hopper_smoke",
+    "test_envs",
     "test_examples",
     "test_x64",
-    "test_envs",
-    "hopper_smoke",
-    "test_runs",
+    "tiny_amf",
     "test_amf_bonus",
     "test_meta",
-    "tiny_amf",
+    "test_dynamics",
+    "test_center",
+    "test_trust_region_options",
+    "test_fusion",
     "test_sweep",
+    "test_report",
+    "test_no_lapack",
 )
 
 

@@ -272,3 +272,84 @@ def test_negative_checkpoint_minutes_is_a_bad_config(capsys):
     rc, _, err = _main(capsys, "checkpoint_minutes=-1")
     assert rc == 2
     assert _one_line(err) == "amf_jax.train: bad config: checkpoint_minutes: must be >= 0, got -1.0"
+
+
+def _a_run(tmp_path, iteration: int):
+    """A run directory as a stopped run leaves it: config.yaml and rows up to `iteration`."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text("seed: 0\n")
+    rows = "".join(f'{{"iteration": {i}, "seed": 0}}\n' for i in range(3, iteration + 1))
+    (run / "metrics.jsonl").write_text(rows + '{"iteration": 9')  # a last line cut short
+    return run
+
+
+def test_a_fresh_run_into_a_run_refuses_naming_its_iteration_and_the_ways_on(tmp_path, capsys):
+    run = _a_run(tmp_path, 7)
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    rc, _, err = _main(capsys, "env=toy", "preset=smoke", f"run_dir={run}", "progress=off")
+    assert rc == 2
+    assert _one_line(err) == (
+        f"amf_jax.train: bad config: run_dir: {run} holds a run at iteration 7: "
+        f"resume={run} continues it, overwrite=true replaces it, or give another run_dir"
+    )
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # nothing touched
+
+
+@pytest.mark.parametrize("where", ["sweep", "variant"])
+def test_a_fresh_sweep_into_a_sweep_or_a_run_refuses(tmp_path, capsys, where):
+    top = tmp_path / "sweep"
+    top.mkdir()
+    if where == "sweep":
+        (top / "sweep.json").write_text('{"variants": [{"dir": "0"}, {"dir": "1"}]}')
+        held, path = "a sweep of 2 variants", top
+    else:  # a variant's directory that holds a run of its own
+        path = _a_run(top, 5).rename(top / "1")
+        held = "a run at iteration 5"
+    argv = ["-m", "env.beta=0.1,0.2", "env=toy", "preset=smoke", f"run_dir={top}"]
+    rc, _, err = _main(capsys, *argv)
+    assert rc == 2
+    line = _one_line(err)
+    assert line.startswith(f"amf_jax.train: bad config: run_dir: {path} holds {held}: "), line
+    assert f"resume={path}" in line and "overwrite=true" in line
+
+
+def test_a_directory_without_rows_or_checkpoints_holds_no_run(tmp_path):
+    from amf_jax import rundir
+
+    (tmp_path / "config.yaml").write_text("seed: 0\n")  # a start stopped while compiling
+    (tmp_path / "run_info.json").write_text("{}")
+    assert rundir.holds(tmp_path) is None and rundir.holds(tmp_path / "absent") is None
+    rundir.check_fresh(tmp_path, overwrite=False)
+    run = _a_run(tmp_path, 4)
+    assert rundir.holds(run) == "a run at iteration 4"
+    rundir.check_fresh(run, overwrite=True)  # overwrite=true: no refusal
+
+
+def test_a_run_directory_in_use_refuses_and_a_dead_owners_lock_is_taken_over(tmp_path, capsys):
+    from amf_jax import rundir
+
+    owner = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (tmp_path / rundir.LOCK).write_text(f"{owner.pid}\n")
+        rc, _, err = _main(capsys, "env=toy", "preset=smoke", f"run_dir={tmp_path}")
+        assert rc == 2
+        assert _one_line(err) == (
+            f"amf_jax.train: bad config: run_dir: {tmp_path} is in use by process "
+            f"{owner.pid} ({tmp_path / rundir.LOCK})"
+        )
+    finally:
+        owner.kill()
+        owner.wait()
+    with rundir.lock(tmp_path):  # its owner is dead now: taken over
+        assert (tmp_path / rundir.LOCK).read_text() == f"{os.getpid()}\n"
+    assert not (tmp_path / rundir.LOCK).exists()
+
+
+def test_a_bare_word_is_told_overrides_are_key_value(capsys):
+    rc, _, err = _main(capsys, "foo", "preset=smoke")
+    assert rc == 2
+    assert _one_line(err) == (
+        "amf_jax.train: bad config: foo: an override is key=value, e.g. env=ant or "
+        "ppo.clip=0.3 (--help lists them)"
+    )

@@ -8,6 +8,8 @@ from scipy import stats
 
 from amf_jax import fusion
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 ALPHAS = (-7.0, -3.0, -1.0, -0.5, 0.0, 0.5, 0.999, 1.0, 1.001, 2.0, 3.0, 6.0)
 EXTREME_ALPHAS = (1.0, 1.0 - 1e-7, 1.0 + 1e-7, 1e4, -1e4, 1e3, -1e3, 0.0)
 

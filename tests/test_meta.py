@@ -9,6 +9,8 @@ import pytest
 
 from amf_jax import fusion, meta, networks, ppo
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 
 @pytest.fixture
 def x64():

@@ -7,6 +7,8 @@ import pytest
 
 from amf_jax import networks, ppo
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 
 def _gae_loop(r, v, v_next, term, trunc, gamma, lam):
     """Textbook backward loop: bootstrap at truncation, not at termination; cut at either."""

@@ -422,7 +422,9 @@ def test_resume_of_a_sweep_without_a_checkpoint_starts_it_afresh(tmp_path):
     go = lambda: experiments.run([name], out, 1, 0, [], 5.0, (str(stub),), resume=True)  # noqa: E731
     go()
     calls = (run_dir / "calls").read_text().splitlines()
-    assert calls == [" ".join([*experiments.SWEEPS[name], f"run_dir={run_dir}", "progress=lines"])]
+    # Afresh, replacing what the killed start wrote (the CLI refuses a fresh run over a run).
+    fresh = [*experiments.SWEEPS[name], f"run_dir={run_dir}", "progress=lines", "overwrite=true"]
+    assert calls == [" ".join(fresh)]
     wall = json.loads((run_dir / "wall.json").read_text())
     assert "segments" not in wall and wall["returncode"] == 143
     (run_dir / "0" / "checkpoints" / "24").mkdir(parents=True)

@@ -11,6 +11,8 @@ from jax.flatten_util import ravel_pytree
 
 from amf_jax import dynamics
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 CFG = dynamics.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
 step_jit = jax.jit(dynamics.trust_region_step, static_argnames="cfg")
 

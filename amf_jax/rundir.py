@@ -1,0 +1,162 @@
+"""A run directory's files outside the checkpoints: run_info.json, metrics.jsonl's truncation
+on resume, what a directory holds (so a fresh start never replaces a run by accident) and the
+lock that keeps a second process out of a directory in use."""
+
+import contextlib
+import datetime
+import importlib.metadata
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+
+from amf_jax import checkpoint
+from amf_jax import config as config_lib
+
+LOCK = "lock.pid"  # the pid of the process using the run directory
+SWEEP_FILE = "sweep.json"
+
+
+def _git_commit() -> str | None:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        git = ["git", "-C", str(root)]
+        head = subprocess.run(
+            [*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        )
+        dirty = subprocess.run(
+            [*git, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if head.returncode:
+        return None
+    return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def _package_version() -> str:
+    """The installed distribution's version, or the package's own when run from a source tree."""
+    try:
+        return importlib.metadata.version("amf_jax")
+    except importlib.metadata.PackageNotFoundError:
+        import amf_jax
+
+        return amf_jax.__version__
+
+
+def write_run_info(run_dir: Path, resumed_at: int | None) -> None:
+    """`run_info.json`: package version, git commit, devices; one entry per start of the run."""
+    path = run_dir / "run_info.json"
+    try:  # a damaged run_info.json (a kill while writing it) starts a new list
+        info = json.loads(path.read_text()) if resumed_at is not None and path.exists() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        info = {}
+    info.setdefault("starts", []).append(
+        {
+            "time": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "resumed_at_iteration": resumed_at,
+            "amf_jax": _package_version(),
+            "git_commit": _git_commit(),
+            "jax": jax.__version__,
+            "devices": [str(d) for d in jax.devices()],
+            "argv": sys.argv,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),  # amf_jax.CPU_XLA_FLAG among them
+        }
+    )
+    path.write_text(json.dumps(info, indent=1) + "\n")
+
+
+def row_iteration(line: str) -> float:
+    """A metrics.jsonl line's iteration; a line cut short by a kill counts as past the end."""
+    try:
+        return json.loads(line)["iteration"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        return float("inf")
+
+
+def truncate_metrics(path: Path, iteration: int) -> int:
+    """Keep the rows up to `iteration` (those the checkpoint saw); returns how many were kept."""
+    if not path.exists():
+        return 0
+    kept = [line for line in path.read_text().splitlines() if row_iteration(line) <= iteration]
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(line + "\n" for line in kept))
+    os.replace(tmp, path)
+    return len(kept)
+
+
+def holds(run_dir: Path) -> str | None:
+    """What `run_dir` holds that a fresh start would replace ("a run at iteration 12", "a
+    sweep of 4 variants"), or None: no directory, or one without rows or checkpoints (a start
+    stopped while compiling leaves only config.yaml and run_info.json)."""
+    if (run_dir / SWEEP_FILE).is_file():
+        try:
+            n = len(json.loads((run_dir / SWEEP_FILE).read_text())["variants"])
+        except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError):
+            return "a sweep"
+        return f"a sweep of {n} variants"
+    metrics = run_dir / "metrics.jsonl"
+    rows = metrics.read_text().splitlines() if metrics.is_file() else []
+    done = [i for i in map(row_iteration, rows) if i != float("inf")]
+    step = (
+        checkpoint.latest_step(run_dir) if (run_dir / checkpoint.CHECKPOINT_DIR).is_dir() else None
+    )
+    if step is None and not done:
+        return None
+    return f"a run at iteration {max([*done, step or 0])}"
+
+
+def check_fresh(run_dir: Path, overwrite: bool) -> None:
+    """ConfigError naming what `run_dir` holds and the three ways on, unless it holds nothing
+    or `overwrite` is set."""
+    held = None if overwrite or not run_dir.is_dir() else holds(run_dir)
+    if held:
+        raise config_lib.ConfigError(
+            "run_dir",
+            f"{run_dir} holds {held}: resume={run_dir} continues it, overwrite=true replaces "
+            "it, or give another run_dir",
+        )
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def lock(run_dir: Path):
+    """Holds `run_dir/lock.pid` (this process's pid) while inside; ConfigError if a live
+    process holds it already. The lock of a process that died is taken over."""
+    path = run_dir / LOCK
+    while True:
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                owner = int(path.read_text().strip() or 0)
+            except (OSError, ValueError):
+                owner = 0
+            if owner and owner != os.getpid() and _alive(owner):
+                raise config_lib.ConfigError(
+                    "run_dir", f"{run_dir} is in use by process {owner} ({path})"
+                ) from None
+            path.unlink(missing_ok=True)  # its owner died (or it is ours): take it over
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{os.getpid()}\n")
+        break
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)
