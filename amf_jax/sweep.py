@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from amf_jax import checkpoint, networks, parallel, rundir
+from amf_jax import checkpoint, errors, networks, parallel, rundir
 from amf_jax import config as config_lib
 from amf_jax import logging as log_lib
 from amf_jax import train as train_lib
@@ -729,11 +729,11 @@ def main(argv: list[str]) -> int:
         print(f"amf_jax.train: bad config: {err}", file=sys.stderr)
         return 2
     except (checkpoint.CheckpointError, OSError) as err:
-        text = train_lib._os_error(err) if isinstance(err, OSError) else str(err)
+        text = errors.os_error(err) if isinstance(err, OSError) else str(err)
         print(f"amf_jax.train: {text}", file=sys.stderr)
         return 2
     except Exception as err:
-        if not train_lib._is_oom(err):
+        if not errors.is_oom(err):
             raise
-        print(train_lib._resource_line(err, "Fewer lanes fit"), file=sys.stderr)
+        print(errors.resource_line(err, "Fewer lanes fit"), file=sys.stderr)
         return 2

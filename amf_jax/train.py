@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from amf_jax import checkpoint, parallel, progress, rundir
+from amf_jax import checkpoint, errors, parallel, progress, rundir
 from amf_jax import config as config_lib
 from amf_jax import logging as log_lib
 from amf_jax import trainer as trainer_lib
@@ -442,9 +442,6 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool) -> dict:
     trainer = trainer_lib.make_trainer(cfg)
     metrics_path = run_dir / "metrics.jsonl"
     resume_step = checkpoint.latest_step(run_dir) if cfg.resume else None
-    if resume_step is not None and resume_step >= trainer.total_iterations:
-        print(f"amf_jax.train: {run_dir} is complete (iteration {resume_step}); nothing to run")
-        return {}
     if resume_step is None:  # a fresh run: nothing of an earlier run in this folder survives
         for name in (checkpoint.CHECKPOINT_DIR, checkpoint.DAMAGED_DIR, "tb"):
             shutil.rmtree(run_dir / name, ignore_errors=True)
@@ -470,6 +467,9 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool) -> dict:
                 file=sys.stderr,
             )
         done = int(record["iteration"])
+        if done >= trainer.total_iterations:  # said before anything is compiled
+            print(f"amf_jax.train: {run_dir} is complete (iteration {done}); nothing to run")
+            return {}
         rundir.truncate_metrics(metrics_path, done)
         purge = int(record["env_steps"]) + 1
     rundir.write_run_info(run_dir, resume_step)
@@ -615,32 +615,6 @@ HELP_KEYS = (
     "keep_checkpoints",
     "progress",
 )
-OOM_FIX = (
-    "JAX preallocates 75% of a GPU per process, so a second run on the same GPU runs out: "
-    "start each run with XLA_PYTHON_CLIENT_MEM_FRACTION=0.4 "
-    "(or XLA_PYTHON_CLIENT_PREALLOCATE=false)"
-)
-
-
-def oom_fix(environ=os.environ) -> str:
-    """The advice for an out-of-device-memory error. With JAX's default preallocation it is
-    `OOM_FIX`. Where this process's share of the GPU is already set (`experiments.py
-    --parallel N` sets 0.9 / N), the program itself is larger than that share, and the same
-    advice would only repeat what was done."""
-    fraction = environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION")
-    no_prealloc = environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() == "false"
-    if fraction is None and not no_prealloc:
-        return OOM_FIX
-    share = (
-        "XLA_PYTHON_CLIENT_PREALLOCATE=false"
-        if no_prealloc
-        else f"XLA_PYTHON_CLIENT_MEM_FRACTION={fraction}"
-    )
-    return (
-        f"this process's share of the GPU is already set ({share}) and the run needs more: "
-        "give it a larger share (fewer runs on the GPU), or fewer seeds (num_seeds) or a "
-        "smaller replay_capacity (each seed's replay buffer is on the GPU)"
-    )
 
 
 def usage(config_dir: Path | None = None) -> str:
@@ -720,29 +694,6 @@ def _options(argv: list[str]) -> tuple[dict, list[str]]:
     return options, rest
 
 
-def _is_oom(err: BaseException) -> bool:
-    text = str(err)
-    return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
-
-
-DISK_FULL_FIX = (
-    "free space there; resume=RUN_DIR continues from the last complete checkpoint (the partial "
-    "one is deleted), and keep_checkpoints=1 keeps fewer"
-)
-
-
-def _resource_line(err: BaseException, advice: str) -> str:
-    """One line for a RESOURCE_EXHAUSTED error: a full disk (orbax's checkpoint writer reports
-    ENOSPC as RESOURCE_EXHAUSTED too) or out of device memory."""
-    text = str(err)
-    if "No space left on device" in text or "os_error_code='28'" in text:
-        where = re.search(r'local file "([^"]+)"', text)
-        path = f" writing {where.group(1)}" if where else ""
-        return f"amf_jax.train: out of disk space{path}: {DISK_FULL_FIX}"
-    first = text.strip().splitlines()[0][:160]
-    return f"amf_jax.train: out of device memory ({first}). {advice}"
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     from amf_jax import sweep  # `-m`/`--multirun`, or resume= of a sweep: amf_jax/sweep.py
@@ -772,7 +723,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"amf_jax.train: {err}", file=sys.stderr)
         return 2
     except OSError as err:
-        print(f"amf_jax.train: {_os_error(err)}", file=sys.stderr)
+        print(f"amf_jax.train: {errors.os_error(err)}", file=sys.stderr)
         return 2
     except NonFiniteError as err:
         print(f"amf_jax.train: stopped: {err}", file=sys.stderr)
@@ -781,18 +732,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"amf_jax.train: {err}", file=sys.stderr)
         return 128 + err.signum
     except Exception as err:
-        if not _is_oom(err):
+        if not errors.is_oom(err):
             raise
-        print(_resource_line(err, oom_fix()), file=sys.stderr)
+        print(errors.resource_line(err, errors.oom_fix()), file=sys.stderr)
         return 2
     return 0
-
-
-def _os_error(err: OSError) -> str:
-    """One line for a file error: what failed and on which path."""
-    if err.filename is not None:
-        return f"cannot use {err.filename}: {err.strerror or type(err).__name__}"
-    return str(err).splitlines()[0] if str(err) else type(err).__name__
 
 
 class _CallableModule(types.ModuleType):
