@@ -44,6 +44,15 @@ def fast_compile():
         jax.config.update(_FLAG, old)
 
 
+@pytest.fixture
+def x64():
+    """float64 (`jax_enable_x64`) for the duration of one test, restored afterwards."""
+    previous = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", previous)
+
+
 @pytest.fixture(scope="session")
 def unoptimised():
     """`fast_compile`, for a test that turns XLA's optimisations off for some of its programs

@@ -1,4 +1,4 @@
-"""Issue 52's keys, beyond the paper: `method.center` (eq. 16's numerator f − c·mean f) and
+"""The keys beyond the paper: `method.center` (eq. 16's numerator f − c·mean f) and
 `method.ensemble_weight` (r^j = w·ensemble term + progress), by hand, against today's code
 bit for bit at their defaults, through the trainer and the meta-gradient, and the REPORT
 section "Beyond the paper" (benchmarks/report_beyond.py) on hand-made runs."""
@@ -10,13 +10,14 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import meta_problem
 import numpy as np
 import pytest
 import yaml
 from scipy import stats
 
 from amf_jax import config as config_lib
-from amf_jax import fusion, meta, networks, ppo, sweep, train
+from amf_jax import meta, sweep, train
 from amf_jax import trainer as trainer_lib
 from amf_jax.intrinsic import amf
 
@@ -175,50 +176,10 @@ def test_trainer_defaults_and_traced_keys_give_todays_numbers_bit_for_bit(toy, m
 # --- the meta-gradient under x64 (test_meta's fixture and finite differences) -------------
 
 
-@pytest.fixture
-def x64():
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", False)
-
-
 def _meta_problem(seed=0, center=1.0, normalizer="hold"):
     """test_meta's small meta problem, with inputs whose fused mean is far above 1 (as
     AMF's), so eq. 16 divides and the centring moves the bonus's level."""
-    t, e, o, a, k = 16, 4, 3, 2, 2
-    rng = np.random.default_rng(seed)
-    net = networks.make_policy(o, a, (8, 8))
-    params = jax.tree.map(lambda p: jnp.asarray(p, jnp.float64), net.init(jax.random.PRNGKey(seed)))
-    tx = ppo.make_optimizer(3e-3, 0.5, 1000)
-    opt_state = tx.init(params)
-    for _ in range(3):
-        g = jax.tree.map(lambda p: jnp.asarray(rng.normal(size=p.shape) * 0.1), params)
-        _, opt_state = tx.update(g, opt_state, params)
-    obs = jnp.asarray(rng.normal(size=(t, e, o)))
-    mean, log_std = net.apply(params, obs)
-    action = mean + jnp.exp(log_std) * jnp.asarray(rng.normal(size=(t, e, a)))
-    batch = meta.MetaBatch(
-        obs=obs,
-        action=action,
-        log_prob=networks.gaussian_log_prob(mean, log_std, action),
-        reward=jnp.asarray((rng.random((t, e)) < 0.1) * rng.normal(size=(t, e)) * 5.0),
-        termination=jnp.asarray((rng.random((t, e)) < 0.05).astype(np.float64)),
-        truncation=jnp.zeros((t, e)).at[t // 2, 0].set(1.0),
-        value=jnp.asarray(rng.normal(size=(t, e))),
-        next_value=jnp.asarray(rng.normal(size=(t, e))),
-        ext_advantage=jnp.asarray(rng.normal(size=(t, e))),
-        intrinsic_input=jnp.asarray(rng.normal(size=(k, t, e)) * 4.0 + 12.0),
-    )
-    spec = meta.MetaSpec(
-        policy_apply=net.apply,
-        policy_tx=tx,
-        fuse=lambda alpha, r: fusion.alpha_fuse(r, alpha, axis=0),
-        beta=0.5,
-        normalizer=normalizer,
-        center=center,
-    )
-    idx = jnp.asarray(rng.permutation(t * e)[:16])
-    return meta.PolicyState(params, opt_state), batch, idx, spec
+    return meta_problem.make(seed, inputs=(4.0, 12.0), normalizer=normalizer, center=center)
 
 
 @pytest.mark.parametrize("normalizer", ["hold", "differentiate"])

@@ -14,15 +14,6 @@ ALPHAS = (-7.0, -3.0, -1.0, -0.5, 0.0, 0.5, 0.999, 1.0, 1.001, 2.0, 3.0, 6.0)
 EXTREME_ALPHAS = (1.0, 1.0 - 1e-7, 1.0 + 1e-7, 1e4, -1e4, 1e3, -1e3, 0.0)
 
 
-@pytest.fixture
-def x64():
-    """float64 for the duration of one test, restored afterwards."""
-    previous = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", previous)
-
-
 def _scipy_alpha_mean(x, alpha, axis=0):
     if alpha == 1.0:
         return stats.gmean(x, axis=axis)

@@ -4,64 +4,17 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import meta_problem
 import numpy as np
 import pytest
 
-from amf_jax import fusion, meta, networks, ppo
+from amf_jax import meta
 
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
 
 
-@pytest.fixture
-def x64():
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", False)
-
-
 def _problem(inner: str, seed: int = 0, dead_input: bool = False):
-    """A small meta problem; with `dead_input`, observation 0 is always 0 (as a constant
-    observation is once normalised), so the first layer's weights from it have had exactly
-    zero gradients and Adam's second moments there are exactly 0."""
-    t, e, o, a, k = 16, 4, 3, 2, 2
-    rng = np.random.default_rng(seed)
-    net = networks.make_policy(o, a, (8, 8))
-    params = jax.tree.map(lambda p: jnp.asarray(p, jnp.float64), net.init(jax.random.PRNGKey(seed)))
-    tx = ppo.make_optimizer(3e-3, 0.5, 1000)
-    opt_state = tx.init(params)
-    for _ in range(3):  # give Adam non-trivial moments, as mid-training
-        g = jax.tree.map(lambda p: jnp.asarray(rng.normal(size=p.shape) * 0.1), params)
-        if dead_input:  # the first layer's kernel [o, hidden]: no gradient from input 0
-            g = jax.tree.map(lambda x: x.at[0].set(0.0) if x.shape[:1] == (o,) else x, g)
-        _, opt_state = tx.update(g, opt_state, params)
-    obs = jnp.asarray(rng.normal(size=(t, e, o)))
-    if dead_input:
-        obs = obs.at[..., 0].set(0.0)
-    mean, log_std = net.apply(params, obs)
-    action = mean + jnp.exp(log_std) * jnp.asarray(rng.normal(size=(t, e, a)))
-    batch = meta.MetaBatch(
-        obs=obs,
-        action=action,
-        log_prob=networks.gaussian_log_prob(mean, log_std, action),
-        reward=jnp.asarray((rng.random((t, e)) < 0.1) * rng.normal(size=(t, e)) * 5.0),
-        termination=jnp.asarray((rng.random((t, e)) < 0.05).astype(np.float64)),
-        truncation=jnp.zeros((t, e)).at[t // 2, 0].set(1.0),
-        value=jnp.asarray(rng.normal(size=(t, e))),
-        next_value=jnp.asarray(rng.normal(size=(t, e))),
-        ext_advantage=jnp.asarray(rng.normal(size=(t, e))),
-        intrinsic_input=jnp.asarray(rng.normal(size=(k, t, e)) * 2.0),
-    )
-    spec = meta.MetaSpec(
-        policy_apply=net.apply,
-        policy_tx=tx,
-        fuse=lambda alpha, r: fusion.alpha_fuse(r, alpha, axis=0),
-        beta=0.5,
-        inner=inner,
-        inner_lr=0.05,
-    )
-    idx = jnp.asarray(rng.permutation(t * e)[:16])
-    policy = meta.PolicyState(params, opt_state)
-    return policy, batch, idx, spec
+    return meta_problem.make(seed, dead_input, inner=inner, inner_lr=0.05)
 
 
 @pytest.mark.parametrize("inner", ["adam", "sgd"])
