@@ -3,15 +3,18 @@ on resume, what a directory holds (so a fresh start never replaces a run by acci
 lock that keeps a second process out of a directory in use."""
 
 import contextlib
+import dataclasses
 import datetime
 import importlib.metadata
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import jax
+import yaml
 
 from amf_jax import checkpoint
 from amf_jax import config as config_lib
@@ -70,6 +73,24 @@ def write_run_info(run_dir: Path, resumed_at: int | None) -> None:
         }
     )
     path.write_text(json.dumps(info, indent=1) + "\n")
+
+
+def write_config(cfg: config_lib.TrainConfig) -> None:
+    """`run_dir/config.yaml`: the resolved config, without `resume` (what `resume=` reads)."""
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fresh = config_lib.to_dict(dataclasses.replace(cfg, resume=""))
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(fresh, sort_keys=False))
+
+
+def start_fresh(cfg: config_lib.TrainConfig) -> None:
+    """Empty `cfg.run_dir` of an earlier run (checkpoints, damaged ones, TensorBoard events,
+    rows) and write its config.yaml."""
+    run_dir = Path(cfg.run_dir)
+    for name in (checkpoint.CHECKPOINT_DIR, checkpoint.DAMAGED_DIR, "tb"):
+        shutil.rmtree(run_dir / name, ignore_errors=True)
+    (run_dir / "metrics.jsonl").unlink(missing_ok=True)
+    write_config(cfg)
 
 
 def row_iteration(line: str) -> float:

@@ -45,7 +45,6 @@ import dataclasses
 import datetime
 import itertools
 import json
-import shutil
 import signal
 import sys
 import time
@@ -55,7 +54,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import yaml
 
 from amf_jax import checkpoint, errors, networks, parallel, rundir
 from amf_jax import config as config_lib
@@ -325,7 +323,7 @@ def run(argv: list[str], verbose: bool = True, stop_after: int | None = None) ->
 def _run_sweep(plan_, first_argv, verbose, stop_after, resuming) -> int:
     if not resuming:
         for cfg in plan_.configs:  # every variant's config.yaml at once: a resume reads them
-            _write_config(cfg)
+            rundir.write_config(cfg)
     run_dir = plan_.run_dir
     _write_sweep(run_dir, first_argv, plan_)
     rc = 0
@@ -464,10 +462,7 @@ def _open(cfg, like) -> tuple[object, int, int | None]:
     run_dir.mkdir(parents=True, exist_ok=True)
     metrics = run_dir / "metrics.jsonl"
     if not cfg.resume:
-        for name in (checkpoint.CHECKPOINT_DIR, "tb"):
-            shutil.rmtree(run_dir / name, ignore_errors=True)
-        metrics.unlink(missing_ok=True)
-        _write_config(cfg)
+        rundir.start_fresh(cfg)
         rundir.write_run_info(run_dir, None)
         return None, 0, None
     step = checkpoint.latest_step(run_dir)
@@ -478,13 +473,6 @@ def _open(cfg, like) -> tuple[object, int, int | None]:
     rundir.truncate_metrics(metrics, done)
     rundir.write_run_info(run_dir, done)
     return host, done, int(record["env_steps"]) + 1
-
-
-def _write_config(cfg) -> None:
-    run_dir = Path(cfg.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    fresh = config_lib.to_dict(dataclasses.replace(cfg, resume=""))
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(fresh, sort_keys=False))
 
 
 def _start(lanes: Lanes, cfgs: list) -> tuple[object, int, list]:

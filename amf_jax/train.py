@@ -16,7 +16,6 @@ with `cfg = amf_jax.train.load_config(["env=hopper", "preset=smoke"])`.
 import dataclasses
 import os
 import re
-import shutil
 import signal
 import sys
 import textwrap
@@ -443,12 +442,7 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool) -> dict:
     metrics_path = run_dir / "metrics.jsonl"
     resume_step = checkpoint.latest_step(run_dir) if cfg.resume else None
     if resume_step is None:  # a fresh run: nothing of an earlier run in this folder survives
-        for name in (checkpoint.CHECKPOINT_DIR, checkpoint.DAMAGED_DIR, "tb"):
-            shutil.rmtree(run_dir / name, ignore_errors=True)
-        metrics_path.unlink(missing_ok=True)
-        (run_dir / "config.yaml").write_text(
-            yaml.safe_dump(config_lib.to_dict(cfg), sort_keys=False)
-        )
+        rundir.start_fresh(cfg)
     total = trainer.total_iterations
     chunk = min(cfg.log_every, total)
     seeds = cfg.seed + np.arange(cfg.num_seeds)
