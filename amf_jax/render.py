@@ -17,6 +17,7 @@ installed brax package, so it opens offline. Without it the page needs internet 
 import argparse
 import base64
 import dataclasses
+import functools
 import html
 import json
 import os
@@ -56,10 +57,10 @@ def run_config(run_dir: str | Path) -> config_lib.TrainConfig:
     return config_lib.from_dict(values)
 
 
-def play(run_dir: str | Path, seed_index: int = 0, key: int = 0) -> Episode:
-    """One deterministic-policy episode from the run's latest checkpoint (at most
-    env.episode_length steps; it ends at the first done)."""
-    cfg = run_config(run_dir)
+@functools.cache
+def _player(cfg: config_lib.TrainConfig):
+    """(the checkpoint's state structure, the jitted episode) of a run config: built once per
+    config in a process, so a second episode of the same run compiles nothing."""
     trainer = trainer_lib.make_trainer(cfg)
     init = trainer.init if cfg.num_seeds == 1 else jax.vmap(trainer.init)
     keys = (
@@ -67,9 +68,6 @@ def play(run_dir: str | Path, seed_index: int = 0, key: int = 0) -> Episode:
         if cfg.num_seeds == 1
         else jax.random.split(jax.random.PRNGKey(0), cfg.num_seeds)
     )
-    state, record = checkpoint.load(run_dir, jax.eval_shape(init, keys))
-    if cfg.num_seeds > 1:
-        state = jax.tree.map(lambda x: x[seed_index], state)
     env = trainer_lib.make_env(cfg.env)
     policy = networks.make_policy(env.observation_size, env.action_size, cfg.ppo.hidden)
 
@@ -82,10 +80,19 @@ def play(run_dir: str | Path, seed_index: int = 0, key: int = 0) -> Episode:
         first = env.reset(rng)
         return jax.lax.scan(step, first, None, length=cfg.env.episode_length)[1]
 
-    states, done, returns = jax.jit(episode)(
-        state.policy.params, state.obs_stats, jax.random.PRNGKey(key)
-    )
-    done, returns = np.asarray(done), np.asarray(returns)
+    return jax.eval_shape(init, keys), jax.jit(episode)
+
+
+def play(run_dir: str | Path, seed_index: int = 0, key: int = 0) -> Episode:
+    """One deterministic-policy episode from the run's latest checkpoint (at most
+    env.episode_length steps; it ends at the first done)."""
+    cfg = run_config(run_dir)
+    like, episode = _player(cfg)
+    state, record = checkpoint.load(run_dir, like)
+    if cfg.num_seeds > 1:
+        state = jax.tree.map(lambda x: x[seed_index], state)
+    out = episode(state.policy.params, state.obs_stats, jax.random.PRNGKey(key))
+    states, done, returns = jax.device_get(out)  # NumPy: cheap to slice per step
     length = int(np.argmax(done > 0)) + 1 if np.any(done > 0) else len(done)
     # states[t] is the state the t-th action was taken in; after the done step the env has
     # auto-reset, so the episode shows states 0 .. length-1.

@@ -1,10 +1,13 @@
 """Tests of amf_jax.envs against NumPy references, on real MJX Hopper physics.
 
-Physics is compiled once per delay (module-scoped fixture): a jitted vmapped reset, a
-jitted ``lax.scan`` rollout called twice (before and after ``refresh_reset_pool``), and the
-jitted refresh.
+Physics is compiled once (module-scoped fixture): a jitted vmapped reset, a jitted
+``lax.scan`` rollout called twice (before and after ``refresh_reset_pool``), and the jitted
+refresh. The rollout steps 2 x NUM_ENVS envs of make_env's stack side by side, the first
+NUM_ENVS with Δ = 0 and the others with Δ = DELAY (Δ a vmapped argument), from the same
+starts, pools and actions.
 """
 
+import copy
 import functools
 
 import jax
@@ -30,12 +33,22 @@ HOPPER_MIN_Z, HOPPER_MAX_ABS_ANGLE = 0.7, 0.2
 _TRACES = []  # one entry per trace of the rollout, to catch retracing
 
 
-def _rollout(env, state, actions_t):
-    """lax.scan over [T, N, A] actions; returns final state and per-step records [T, N, ...]."""
+def _with_delay(env, delay):
+    """`env` (make_env's stack) with its DelayedRewardWrapper's Δ replaced by `delay`."""
+    outer, layer = copy.copy(env), copy.copy(env.env)
+    assert isinstance(layer, envs.DelayedRewardWrapper)
+    layer.delay, outer.env = delay, layer
+    return outer
+
+
+def _rollout(env, delays, state, actions_t):
+    """lax.scan over [T, N, A] actions, env i with Δ = delays[i]; returns final state and
+    per-step records [T, N, ...]."""
     _TRACES.append(env)
+    step = jax.vmap(lambda s, a, d: _with_delay(env, d).step(s, a))
 
     def body(state, action):
-        state = jax.vmap(env.step)(state, action)
+        state = step(state, action, delays)
         record = {
             "obs": state.obs,
             "reward": state.reward,
@@ -55,33 +68,49 @@ def _rollout(env, state, actions_t):
     return jax.lax.scan(body, state, actions_t)
 
 
-def _run(delay):
-    env = envs.make_env("hopper", delay=delay, episode_length=EPISODE_LENGTH)
+def _refresh(env, state, key):
+    """refresh_reset_pool on the first NUM_ENVS envs; the others get the same pools."""
+    first = envs.refresh_reset_pool(env, jax.tree.map(lambda x: x[:NUM_ENVS], state), key)
+    pools = {k: first.info[k] for k in ("reset/pipeline_state", "reset/obs", "reset/next")}
+    twice = jax.tree.map(lambda x: jnp.concatenate([x, x]), pools)
+    return state.replace(info={**state.info, **twice})
+
+
+def _run():
+    """{Δ: records of the NUM_ENVS envs with that Δ} for Δ in (0, DELAY), one compile."""
+    env = envs.make_env("hopper", delay=DELAY, episode_length=EPISODE_LENGTH)
     key_reset, key_act, key_refresh = jax.random.split(jax.random.PRNGKey(0), 3)
     actions = ACTION_SCALE[:, None] * jax.random.uniform(
         key_act, (2 * HALF, NUM_ENVS, env.action_size), minval=-1.0, maxval=1.0
     )
+    actions = jnp.concatenate([actions, actions], axis=1)
+    delays = jnp.repeat(jnp.array([0, DELAY], jnp.int32), NUM_ENVS)
     reset = jax.jit(jax.vmap(env.reset))
-    rollout = jax.jit(functools.partial(_rollout, env))
-    refresh = jax.jit(functools.partial(envs.refresh_reset_pool, env))
+    rollout = jax.jit(functools.partial(_rollout, env, delays))
+    refresh = jax.jit(functools.partial(_refresh, env))
 
-    state0 = reset(jax.random.split(key_reset, NUM_ENVS))
+    state0 = reset(jnp.tile(jax.random.split(key_reset, NUM_ENVS), (2, 1)))
     state1, rec1 = rollout(state0, actions[:HALF])
     state1 = refresh(state1, key_refresh)
     _, rec2 = rollout(state1, actions[HALF:])
     rec = jax.tree.map(lambda a, b: np.concatenate([a, b]), rec1, rec2)
-    out = {k: np.asarray(v) for k, v in rec.items()}
-    out["obs0"] = np.asarray(state0.obs)
-    out["cached0"] = np.asarray(state0.info["reset/obs"])
-    out["cached1"] = np.asarray(state1.info["reset/obs"])
-    out["traces"] = sum(e is env for e in _TRACES)
-    out["dtypes"] = {k: v.dtype for k, v in state0.info.items() if hasattr(v, "dtype")}
+    rec = {k: np.asarray(v) for k, v in rec.items()}
+    rec["obs0"] = np.asarray(state0.obs)
+    rec["cached0"] = np.asarray(state0.info["reset/obs"])
+    rec["cached1"] = np.asarray(state1.info["reset/obs"])
+    traces = sum(e is env for e in _TRACES)
+    dtypes = {k: v.dtype for k, v in state0.info.items() if hasattr(v, "dtype")}
+    out = {}
+    for d, part in ((0, slice(None, NUM_ENVS)), (DELAY, slice(NUM_ENVS, None))):
+        out[d] = {k: v[part] if k in ("obs0", "cached0", "cached1") else v[:, part]
+                  for k, v in rec.items()}  # fmt: skip
+        out[d]["traces"], out[d]["dtypes"] = traces, dtypes
     return out
 
 
 @pytest.fixture(scope="module")
 def rollouts():
-    return {0: _run(0), DELAY: _run(DELAY)}
+    return _run()
 
 
 def _numpy_episodes(terminal_obs):
