@@ -12,12 +12,11 @@ import importlib
 import os
 
 # XLA:CPU's default copy insertion copies the replay buffers twice per iteration (the model
-# phase samples them and the rollout writes them in one program); its region analysis does not.
-# Measured (benchmarks/cpu_flags.py): the same metrics to the bit, Hopper AMF at the paper's
-# sizes faster on the CPU. Set here, before any backend exists; a flag the user gave wins, and
-# AMF_JAX_XLA_DEFAULTS=0 leaves XLA_FLAGS alone. XLA:GPU ignores XLA:CPU's flags, but XLA
-# aborts on a flag it does not know, so the flag is set only with the jaxlib versions it was
-# checked with (FLAG_JAXLIB).
+# phase samples them and the rollout writes them in one program); its region analysis does not:
+# the same metrics to the bit, faster (docs/performance.md, "The CPU XLA flag"). Set here,
+# before any backend exists; a flag the user gave wins, and AMF_JAX_XLA_DEFAULTS=0 leaves
+# XLA_FLAGS alone. XLA:GPU ignores XLA:CPU's flags, but XLA aborts on a flag it does not know,
+# so the flag is set only with the jaxlib versions it was checked with (FLAG_JAXLIB).
 CPU_XLA_FLAG = "--xla_cpu_copy_insertion_use_region_analysis=true"
 FLAG_JAXLIB = ("0.10.",)
 

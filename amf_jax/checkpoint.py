@@ -1,20 +1,18 @@
 """Checkpoints of the whole `TrainState` with orbax-checkpoint, and the NaN/Inf guard's state check.
 
-A checkpoint is `RUN_DIR/checkpoints/<iteration>/` holding the state pytree (networks,
-optimiser states, the ensemble and its 1-step snapshot, q, α and its optimiser, the replay
-buffer, running statistics, environment states, the PRNG key, counters; with a leading seed
-axis when seeds are vmapped) and a small JSON record (iteration, env steps, the number of
-metric rows written so far). orbax writes each step into a temporary folder and renames it when
-complete, so a run killed while saving leaves the previous checkpoint as the latest (the
-partial folder is deleted when the run is resumed); the last `keep` are kept. Saving is
-synchronous: when `save` returns, the checkpoint is on disk.
+A checkpoint is `RUN_DIR/checkpoints/<iteration>/` holding the whole state pytree (with a
+leading seed axis when seeds are vmapped; docs/runs.md lists what it holds) and a small JSON
+record (iteration, env steps, the number of metric rows written so far). orbax writes each
+step into a temporary folder and renames it when complete, so a run killed while saving leaves
+the previous checkpoint as the latest (the partial folder is deleted when the run is resumed);
+the last `keep` are kept. Saving is synchronous: when `save` returns, the checkpoint is on disk.
 
 A checkpoint damaged afterwards (a truncated data file, an emptied `_METADATA`, a non-finite
 leaf, which the NaN guard never saves) does not stop a resume: `restore_latest` moves it to
 `RUN_DIR/damaged_checkpoints/<iteration>/` and falls back to the newest readable one; with
 none readable it raises CheckpointError, one line naming each checkpoint and why.
 
-Nothing here is traced; the host loop in `train.py` calls it between chunks.
+Nothing here is traced: the host loop calls it between chunks.
 """
 
 import shutil

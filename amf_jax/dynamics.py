@@ -7,42 +7,13 @@ member axis: every leaf of :class:`EnsembleParams` has a leading K axis, and the
 written for one model and batched with `vmap`.
 
 One call of :func:`update` is the whole model phase of one PPO iteration (Alg. 1 line 8):
-N' epochs over each model's own batch D'_i in minibatches, one `lax.scan`. All models move
-simultaneously (§3.4, "simultaneous update"); `cfg.schedule` says from which values:
-
-* ``"phase"`` (default; the authors' earlier code, ``anonym_code/ppo2_ensemble.py``): model
-  i maximises, on each of its minibatches, the mixture log-likelihood with the other models
-  and q frozen at their values from iteration l − 1 *for the whole phase*, minus
-  c_reg·‖φi‖² (eq. 10), by a TRPO step under E[KL(P_new ‖ P_old)] ≤ κ (natural gradient by
-  conjugate gradient on Fisher-vector products, scaled to the quadratic KL estimate κ,
-  backtracking line search). Then q takes EM steps (eq. 11), one per minibatch of N' epochs
-  over a fresh batch from the buffer, *under the l − 1 models*; the new φ's and q are
-  installed together at the end.
-* ``"step"`` (the first version of this trainer): the others and q are frozen only for one
-  step, and q is replaced by an EM step on the union of the K minibatches at every step,
-  under that step's models. q then collapsed to one-hot within the first phase on Hopper
-  and HalfCheetah, and the losing model decayed to N(0, I).
-
-Decisions where the paper and docs/design.md are silent:
-
-* ``init="orthogonal"`` (default, the authors' code): hidden weights orthogonal with scale
-  √2, the output layer orthogonal with scale ``out_init_scale`` = 0.01, so every model starts
-  near N(0, I) in normalised coordinates; ``init="glorot"``: Glorot-uniform everywhere
-  (TensorFlow's dense default; this trainer's first version). Biases 0, log-std 0; each
-  model draws its own key.
-* c_reg·‖φi‖² covers every parameter of model i, the log-std included.
-* In the objective log q_i is floored at log(1e-30), so a model whose weight EM drove to an
-  underflowed 0 still gets a finite gradient (q itself is not altered).
-* The line search evaluates all backtracking candidates at once (a vmap over the
-  `backtrack_iters` step fractions, then the first acceptable one is taken): the same result
-  as the sequential search, with a fixed cost and no data-dependent loop, which suits a GPU.
-* The quadratic KL estimate uses the damped Fisher-vector product, as TRPO's reference code.
-* Fisher-vector products use the KL's Hessian at the old parameters in closed form,
-  J^T diag(σ⁻²) J / M for the mean network and 2·I for the log-stds (exact there, not an
-  approximation); it matched autodiff's Hessian-vector product to 1e-6 and made a model
-  phase at the paper's sizes about 1.27x faster on CPU (interleaved A/B, same process).
-* `optimizer="adam"`: the Adam moments start from zero at every phase (the state that
-  `update` returns is params and q only).
+N' epochs over each model's own batch D'_i in minibatches, one `lax.scan`. Every model takes
+TRPO steps on its share of eq. 10 under E[KL(P_new ‖ P_old)] ≤ κ, and q takes EM steps
+(eq. 11). `cfg.schedule` says against which values of the other models and q: ``"phase"``
+(default, the authors' code) holds them at iteration l − 1 for the whole phase and installs
+the new models and q together; ``"step"`` moves them at every step. The choices the paper
+leaves open (init, the log q floor, the closed-form Fisher, the line search) are listed in
+docs/design.md §1.1.
 """
 
 import dataclasses
@@ -149,8 +120,8 @@ def _init_member(key: jax.Array, sizes: tuple[int, ...], cfg: DynamicsConfig) ->
     if cfg.init == "orthogonal":
         scales = [jnp.sqrt(2.0)] * (n_layers - 1) + [cfg.out_init_scale]
         # networks.orthogonal draws jax.nn.initializers.orthogonal's matrix without its
-        # LAPACK QR: vmapped QR calls deadlock XLA:CPU's thread pool (seen with 10 seeds of
-        # `method=amf` on 2 cores: both pool threads wait inside lapack_sgeqrf for each other).
+        # LAPACK QR: vmapped QR calls can deadlock XLA:CPU's thread pool (two pool threads
+        # waiting for each other inside lapack_sgeqrf).
         inits = [networks.orthogonal(scale) for scale in scales]
     else:
         inits = [jax.nn.initializers.glorot_uniform()] * n_layers
@@ -395,13 +366,13 @@ def trust_region_step(
 
     Speed options (the same math unless said): ``cfg.line_search="parallel"`` evaluates all
     `backtrack_iters` candidates at once (a vmap; a fixed cost that suits a GPU),
-    ``"sequential"`` one after the other in a `lax.while_loop` until one is accepted (the
-    first one is taken on ~every step at κ = 0.001, so on a CPU that is 1 evaluation instead
-    of 10; the candidates are the same numbers, their objective and KL may differ from the
-    batched evaluation in the last bit), ``"auto"`` (default) sequential on CPU, parallel
-    elsewhere. ``cfg.fisher_every = n > 1`` takes F (in CG and in sᵀFs) on every n-th sample
-    of the minibatch only, as the authors' TRPO code did with n = 5: a different, cheaper
-    estimate of the same Fisher, not the default.
+    ``"sequential"`` one after the other in a `lax.while_loop` until one is accepted (at
+    κ = 0.001 the first one is nearly always taken, so on a CPU that is one evaluation instead
+    of `backtrack_iters`; the candidates are the same numbers, their objective and KL may
+    differ from the batched evaluation in the last bit), ``"auto"`` (default) sequential on
+    CPU, parallel elsewhere. ``cfg.fisher_every = n > 1`` takes F (in CG and in sᵀFs) on every
+    n-th sample of the minibatch only, as the authors' TRPO code did with n = 5: a different,
+    cheaper estimate of the same Fisher, not the default.
 
     Args:
       params: model i (no K axis); x [M, I], y [M, O]; log_q []; log_others [M].
@@ -619,8 +590,8 @@ def update(
     if cfg.schedule == "phase" and em_batch is None:
         raise ValueError('schedule="phase" needs em_batch, the fresh batch of the EM step')
     k = cfg.num_models
-    # The EM shuffle's key is folded off `key`, which keeps the model shuffles (and so
-    # ``schedule="step"``) the same as in the first version of this trainer.
+    # The EM shuffle's key is folded off `key`, so the model shuffles do not depend on the
+    # schedule.
     key_em = jax.random.fold_in(key, 1)
     idx = _minibatch_indices(key, cfg)
     new_params, new_q, infos = _model_steps(params, q, x, y, idx, cfg)

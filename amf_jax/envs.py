@@ -4,54 +4,17 @@
 ``jax.vmap(env.reset)(keys)`` and ``jax.vmap(env.step)(state, action)``. The wrapper
 stack, innermost first:
 
-1. the brax env on ``backend='mjx'`` with the MJX Newton solver set to
-   ``solver_iterations`` / ``ls_iterations`` (``make_env``'s default 1 / 4, docs/design.md §5;
-   brax's own hopper, walker2d and halfcheetah use 4 / 50, and ``configs/env/halfcheetah.yaml``
-   keeps 4 / 50: at 1 / 4 its physics diverges to NaN under random actions),
-2. ``EpisodeWrapper``: time limit, truncation flag, undelayed episode return and length,
-3. ``DelayedRewardWrapper``: the sparse setting of the paper (Δ = ``delay``),
-4. ``AutoResetWrapper``: records the true next observation, then swaps in a cached fresh
-   reset state on done steps.
+1. the brax env on ``backend='mjx'`` with the MJX Newton solver set to ``solver_iterations``
+   / ``ls_iterations`` (default 1 / 4, docs/design.md §5; ``configs/env/halfcheetah.yaml``
+   keeps brax's 4 / 50: at 1 / 4 its physics diverges to NaN under random actions),
+2. :class:`EpisodeWrapper`: time limit, truncation flag, undelayed episode return and length,
+3. :class:`DelayedRewardWrapper`: the sparse setting of the paper (Δ = ``delay``),
+4. :class:`AutoResetWrapper`: records the true next observation, then restarts done envs from
+   a pool of fresh reset states.
 
-Info keys, all present from ``reset`` on with fixed shapes and dtypes, so a ``lax.scan``
-rollout has a fixed carry. ``f`` is JAX's default float (float32; float64 under
-``jax_enable_x64``), ``i32`` int32:
-
-- ``"truncation"`` [] f: 1 on the step where the time limit ended the episode and the
-  env did not terminate on its own, else 0. ``state.done`` is 1 on every last step.
-- ``"episode/return"`` [] f, ``"episode/length"`` [] i32: undelayed return and length of
-  the episode up to and including this step; on a done step the finished episode's totals,
-  the next step starts again from 0.
-- ``"delay/reward"`` [] f: the undelayed extrinsic reward r_t of this step.
-- ``"delay/acc"`` [] f, ``"delay/count"`` [] i32: accumulator and steps since the last
-  release, *after* this step (both 0 on a release step).
-- ``"terminal/obs"`` [O] f: the true next observation s_{t+1} of this step, before any
-  auto-reset. Equal to ``state.obs`` except on done steps, where ``state.obs`` is already
-  the first observation of the next episode.
-- ``"reset/pipeline_state"``, ``"reset/obs"`` [P, O]: the pool of P fresh reset states,
-  ``"reset/next"`` [] i32: how many of them this env has used since the last refresh (see
-  below).
-
-``state.reward`` is the delayed reward: with Δ > 0, the sum of r since the last release on
-the Δ-th step since that release or on the episode's last step, and 0 otherwise; with
-Δ = 0 it equals r_t. Δ = 0 uses the same wrappers and the same reset keys, so Δ = 0 and
-Δ = 40 give identical observations and dones for the same keys and actions.
-
-Fresh resets (docs/design.md §1, "Decisions already taken"). Brax's ``AutoResetWrapper``
-keeps the first state of each env forever, so every episode of a run would restart from one
-of ``num_envs`` start states. Calling the physics reset inside ``step`` under ``vmap`` would
-run it for every env on every step (``jnp.where`` evaluates both branches). Instead each env
-keeps a pool of ``reset_pool`` (default ``RESET_POOL`` = 4) fresh reset states in ``info``
-and a pointer ``"reset/next"``; a done step selects the pool's next state (a gather and a
-``jnp.where`` per leaf, no physics) and advances the pointer. ``refresh_reset_pool(env,
-state, key)`` redraws the pools of a whole batch with fresh keys and sets the pointers back
-to 0: one vmapped physics reset per pool slot, called by the trainer once per iteration
-(≈ ``reset_pool`` / (unroll_length × frame skip) of the rollout's physics: 4 / 512 for
-Hopper at the paper's 128 steps). So every episode starts from a state drawn for it alone,
-unless an env finishes more than ``reset_pool`` episodes within one iteration (episodes
-shorter than unroll_length / reset_pool steps: 32 at the paper's sizes); those after the
-``reset_pool``-th restart the pool from its first state. ``reset(key)`` fills the pool from
-a split of ``key``, so the first episode and the pool differ.
+Each wrapper's docstring lists the info keys it adds. All are present from ``reset`` on with
+fixed shapes and dtypes, so a ``lax.scan`` rollout has a fixed carry (``f``: JAX's default
+float, float32 or float64 under ``jax_enable_x64``; ``i32``: int32).
 """
 
 import contextlib
@@ -111,7 +74,7 @@ class ToyState(NamedTuple):
 
 
 class ToyEnv(Env):
-    """``toy``: a point mass in the plane, for tests of the trainer's logic (compiles in ~1 s).
+    """``toy``: a point mass in the plane, for tests of the trainer's logic (no physics engine).
 
     Observation [x, y, vx, vy] (O = 4), action a ∈ [−1, 1]² (A = 2); with dt = 0.1:
     v_{t+1} = 0.9 v_t + dt a_t, p_{t+1} = p_t + dt v_{t+1};
@@ -149,11 +112,13 @@ class ToyEnv(Env):
 
 
 class EpisodeWrapper(Wrapper):
-    """Time limit and undelayed episode statistics.
+    """Time limit and undelayed episode statistics. ``state.done`` is 1 on every last step.
 
-    Adds ``"truncation"``, ``"episode/return"`` and ``"episode/length"``. The statistics of
-    an episode restart on the step after a done step, which the wrapper reads from the
-    incoming ``state.done``.
+    Info keys: ``"truncation"`` [] f: 1 on the step where the time limit ended the episode and
+    the env did not terminate on its own, else 0. ``"episode/return"`` [] f and
+    ``"episode/length"`` [] i32: undelayed return and length of the episode up to and
+    including this step; on a done step the finished episode's totals. They restart from 0 on
+    the step after a done step, which the wrapper reads from the incoming ``state.done``.
     """
 
     def __init__(self, env: Env, episode_length: int):
@@ -205,7 +170,12 @@ class DelayedRewardWrapper(Wrapper):
     acc_t = acc_{t-1} + r_t, n_t = n_{t-1} + 1; release_t = (n_t >= Δ) or done_t;
     reward_t = acc_t if release_t else 0, and a release sets acc and n back to 0. Because
     done always releases, nothing carries over into the next episode. Δ = 0 releases on
-    every step (reward_t = r_t).
+    every step (reward_t = r_t) through the same wrappers and reset keys, so Δ = 0 and Δ = 40
+    give identical observations and dones for the same keys and actions.
+
+    Info keys: ``"delay/reward"`` [] f: the undelayed extrinsic reward r_t of this step;
+    ``"delay/acc"`` [] f and ``"delay/count"`` [] i32: acc_t and n_t *after* this step (both
+    0 on a release step).
     """
 
     def __init__(self, env: Env, delay: int):
@@ -240,9 +210,21 @@ class DelayedRewardWrapper(Wrapper):
 class AutoResetWrapper(Wrapper):
     """Records the true next observation, then restarts done envs from a pool of fresh resets.
 
-    ``step`` never calls the physics reset: on a done step it selects the pool's next state
-    (``"reset/next"``, counted modulo the pool size) leaf by leaf. Refill the pool with
-    ``refresh_reset_pool``. See the module docstring for why.
+    Brax's own ``AutoResetWrapper`` restarts every episode of an env from one cached first
+    state, and a physics reset inside a vmapped ``step`` would run on every step
+    (``jnp.where`` evaluates both branches). So ``step`` never calls the physics reset: on a
+    done step it selects the pool's next state (``"reset/next"``, counted modulo the pool
+    size) leaf by leaf, a gather and a ``jnp.where`` per leaf. ``refresh_reset_pool`` redraws
+    the pools (the trainer calls it once per iteration); an env that finishes more episodes
+    than the pool holds in between starts over from the pool's first state (docs/design.md,
+    "Decisions already taken"). ``reset(key)`` fills the pool from a split of ``key``, so the
+    first episode and the pool differ.
+
+    Info keys: ``"terminal/obs"`` [O] f: the true next observation s_{t+1} of this step,
+    before any auto-reset (equal to ``state.obs`` except on done steps, where ``state.obs`` is
+    already the first observation of the next episode). ``"reset/pipeline_state"`` and
+    ``"reset/obs"`` [P, O]: the pool of P fresh reset states; ``"reset/next"`` [] i32: how
+    many of them this env has used since the last refresh.
     """
 
     def __init__(self, env: Env, reset_pool: int = RESET_POOL):

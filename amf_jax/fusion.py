@@ -1,7 +1,5 @@
 """Fusion of K values into one: Amari's α-mean and the static fusions (paper §3.3, App. B, E).
 
-Two entry points share one numerically careful core:
-
 * :func:`alpha_mean` is the α-mean of positive values (eq. 4–5), a power mean with exponent
   p = (1 − α)/2 (p = 0, α = 1: the geometric mean). α → −∞ gives max x, α → +∞ gives min x.
 * :func:`alpha_fuse` is the form the method uses on intrinsic rewards that may be negative
@@ -9,20 +7,12 @@ Two entry points share one numerically careful core:
   c = (1 − α)/2, and f_α(r) = mean(r) at c = 0. Because of the decreasing input map
   exp(−r), α → +∞ gives max r and α → −∞ gives min r (docs/design.md §1.3).
 
-Both are evaluated through logs, centred on the mean of the logs: with u = log x, μ = mean(u)
-and d = u − μ,
-
-    log M_p(x) = μ + (1/p) [logsumexp(p·d) − log K].
-
-Where |p|·max|d| is small the bracket cancels (it is O(p²)), so the code switches to the
-cumulant expansion log M_p = μ + p·κ₂/2 + p²·κ₃/6 (κ₂ = mean d², κ₃ = mean d³), whose
-α-derivative at α = 1 is exact. The switch point τ = (24·ε)^(1/5) of the dtype's machine
-epsilon ε balances the round-off of the exact branch (ε/τ² in the α-gradient) against the
-truncation of the expansion (τ³/24): τ ≈ 0.076 in float32, 1.4e-3 in float64, and both
-branches agree there to about 1e-5 (float32) of the natural scale. The two branches are
-joined with the double `jnp.where`, so the unused branch never divides by p = 0 and value and
-gradient (w.r.t. α and the inputs) stay finite for every α, including α = 1 exactly and
-|α| up to 1e4 and beyond.
+Both share one core, evaluated through logs centred on their mean (u = log x, μ = mean(u),
+d = u − μ): log M_p(x) = μ + (1/p) [logsumexp(p·d) − log K]. Where |p|·max|d| is small the
+bracket cancels, and the cumulant expansion μ + p·κ₂/2 + p²·κ₃/6 (κ₂ = mean d², κ₃ = mean d³)
+takes over (:func:`_switch_point`). A double `jnp.where` joins the branches, so the unused one
+never divides by p = 0, and value and gradient (w.r.t. α and the inputs) stay finite for every
+α, including α = 1 exactly and |α| ≥ 1e4.
 """
 
 from collections.abc import Callable
@@ -32,7 +22,13 @@ import jax.numpy as jnp
 
 
 def _switch_point(dtype) -> float:
-    """τ: below |p|·max|d| < τ the cumulant expansion is more accurate than the exact form."""
+    """τ: below |p|·max|d| < τ the cumulant expansion is more accurate than the exact form.
+
+    τ = (24·ε)^(1/5) of the dtype's machine epsilon ε balances the round-off of the exact
+    branch (ε/τ² in the α-gradient) against the truncation of the expansion (τ³/24), whose
+    α-derivative at α = 1 is exact: τ ≈ 0.076 in float32, 1.4e-3 in float64, where the two
+    branches agree to about 1e-5 (float32) of the natural scale.
+    """
     return float((24.0 * jnp.finfo(dtype).eps) ** 0.2)
 
 

@@ -39,29 +39,31 @@ class JsonlWriter:
         self._file.close()
 
 
-def _fmt(value: Any, spec: str) -> str:
+def fmt_value(value: Any, spec: str) -> str:
+    """A metric value for a line of text: `format(value, spec)`, a list as `[a,b]` item by item,
+    None (non-finite or missing) as `-`."""
     if value is None:
         return "-"
     if isinstance(value, list):
-        return "[" + ",".join(_fmt(v, spec) for v in value) + "]"
+        return "[" + ",".join(fmt_value(v, spec) for v in value) + "]"
     return format(value, spec)
 
 
 def headline(row: dict, total_iterations: int, stream: IO[str] = sys.stdout) -> None:
     """One line with the headline numbers of the last row of a chunk (with `seeds`, a row of
-    means over that many seeds: `train.seed_mean`)."""
+    means over that many seeds)."""
     parts = [
         f"it {row['iteration']}/{total_iterations}",
         f"steps {row['env_steps']}",
-        f"return {_fmt(row.get('episode_return'), '.1f')}"
+        f"return {fmt_value(row.get('episode_return'), '.1f')}"
         + (f" (mean of {row['seeds']} seeds)" if row.get("seeds", 1) > 1 else ""),
-        f"alpha {_fmt(row.get('amf/alpha'), '.4f')}",
+        f"alpha {fmt_value(row.get('amf/alpha'), '.4f')}",
     ]
     if "amf/q" in row:
-        parts.append(f"q {_fmt(row['amf/q'], '.3f')}")
+        parts.append(f"q {fmt_value(row['amf/q'], '.3f')}")
     if "model/kl" in row:
-        parts.append(f"model_kl {_fmt(row['model/kl'], '.2e')}")
-    parts.append(f"sps {_fmt(row.get('sps'), '.0f')}")
+        parts.append(f"model_kl {fmt_value(row['model/kl'], '.2e')}")
+    parts.append(f"sps {fmt_value(row.get('sps'), '.0f')}")
     print("  ".join(parts), file=stream, flush=True)
 
 

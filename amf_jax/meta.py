@@ -155,12 +155,12 @@ def _floor_second_moments(opt_state: Any, grads: Any) -> Any:
 
     Such a moment belongs to a weight that has never had a gradient (fed by an observation
     entry that never changes, as some of Humanoid's do); its first moment is 0 as well. With
-    its gradient 0 again, the step's √v̂ has an infinite derivative times a zero one, and
-    ∇_α J came out NaN at every minibatch. Raised, that weight's step is still exactly 0 (its
-    first moment and gradient are), and the step's derivative in its gradient is finite: the
-    bias-corrected (1 − β₁) over √v̂ + ε, with √v̂ ≤ 3e-9 against ε = 1e-5. 1e-20 stays a
-    normal float32 through Adam's decay (the smallest normal one would not, and XLA flushes
-    subnormals to 0). Every other moment is kept bit for bit, so every other step is too."""
+    its gradient 0 again, the step's √v̂ has an infinite derivative times a zero one, which
+    makes ∇_α J NaN. Raised, that weight's step is still exactly 0 (its first moment and
+    gradient are), and the step's derivative in its gradient is finite: the bias-corrected
+    (1 − β₁) over √v̂ + ε, with √v̂ ≤ 3e-9 against ε = 1e-5. 1e-20 stays a normal float32
+    through Adam's decay (the smallest normal one would not, and XLA flushes subnormals to 0).
+    Every other moment is kept bit for bit, so every other step is too."""
 
     def raise_dead(v, g):
         return jnp.where((v > 0) | (g != 0), v, jnp.asarray(NU_FLOOR, v.dtype))
@@ -222,8 +222,9 @@ def make_meta_optimizer(
 ) -> optax.GradientTransformation:
     """Adam on the meta-parameters, lr decaying linearly to 0 over the run (App. D), after a
     global-norm clip of the gradient; ε = 1e-5 and clip 0.5 are LIRPG's meta-optimiser (the
-    machinery the paper reuses). |∇_α J| is 1e-6 … 1e-12 here, so with optax's default
-    ε = 1e-8 Adam would turn noise into steps of the full learning rate. clip <= 0: no clip.
+    machinery the paper reuses). |∇_α J| is tiny (docs/design.md §1.5), so with optax's
+    default ε = 1e-8 Adam would turn noise into steps of the full learning rate. clip <= 0: no
+    clip.
     """
     adam = optax.adam(optax.linear_schedule(lr, 0.0, max(int(total_updates), 1)), eps=eps)
     return optax.chain(optax.clip_by_global_norm(clip), adam) if clip > 0 else adam

@@ -25,7 +25,7 @@ def _gram_schmidt_q(a: jax.Array) -> jax.Array:
 
     Classical Gram–Schmidt applied twice per column (CGS2), in plain jnp ops: under `vmap`
     (seeds side by side) a LAPACK QR becomes a batched FFI call, and several of those running
-    at once were seen to deadlock XLA's CPU thread pool on a 2-core machine.
+    at once can deadlock XLA's CPU thread pool.
     """
     m, n = a.shape
     cols = jnp.arange(n)

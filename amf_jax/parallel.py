@@ -6,9 +6,8 @@ trainer's program is unchanged: XLA partitions it from the input shardings, so e
 steps its own environments and the minibatch gradients become all-reduced sums. The results
 are those of one device up to float rounding (reductions are summed in another order).
 
-Multi-host (not tested here): start the same command on every host after
-`jax.distributed.initialize(coordinator_address, num_processes, process_id)`; `jax.devices()`
-then lists every host's devices and the same mesh spans them.
+One host only: `place` puts the state with `jax.device_put`; docs/performance.md ("Several
+devices") says what a multi-host run would need.
 """
 
 import jax

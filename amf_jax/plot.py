@@ -1,23 +1,10 @@
 """Plots of finished or running runs: `python -m amf_jax.plot RUN_DIR... [--out DIR]`.
 
-Writes PNGs (matplotlib, Agg):
-
-- `learning_curves.png`: the undelayed extrinsic return (mean of the last 100 episodes, the
-  paper's metric) against training env steps, mean and ±σ band over seeds, one line per
-  group of runs, one panel per environment (paper Fig. 2).
-- `alpha.png`: the meta-learned α against env steps, mean ± σ over seeds (Fig. 3a), for the
-  groups that log `amf/alpha` and learn it.
-- `bonus.png`, for runs that log AMF's decomposition (issue 18): one row per group, one
-  column each for r^j's ensemble term log q_j − log γ_j, its learning progress
-  log P_j^(l) − log P_j^(l−1), the fraction of steps on which r^j is the largest, and
-  ‖φ_j‖², one line (mean ± σ over seeds) per model j.
-- `behaviour.png`: one row per group, one thin line per seed: the return, the mean forward
-  velocity per step, and the fraction of the last 100 episodes that reached the time limit,
-  so a seed standing still to the time limit is told apart from one that falls or moves.
-- `return_vs_k.png`, when runs of one environment differ in K (PPO counts as K = 0,
-  surprise as K = 1, AMF with learned α as its `method.num_models`; static fusions and other
-  methods are not on this axis): the final return (mean of each seed's last `FINAL_ROWS`
-  rows) against K, mean ± σ over seeds (Fig. 3c–d).
+Writes PNGs (matplotlib, Agg), each where the runs log what it needs: `learning_curves.png`
+(the undelayed return against env steps, mean ± σ over seeds, one panel per env; Fig. 2),
+`alpha.png` (learned α; Fig. 3a), `return_vs_k.png` (final return against K; Fig. 3c–d),
+`bonus.png` (the parts of AMF's r^j, per model j) and `behaviour.png` (return, forward
+velocity and time-limit fraction, per seed). docs/runs.md ("Plots") says what each shows.
 
 Runs are grouped by their `config.yaml` with the keys that don't change the experiment left
 out (`IGNORED`: seed, run_dir, host-loop keys), never by folder names; a run with
@@ -54,8 +41,7 @@ def _flatten(tree: dict, prefix: str = "") -> dict:
 
 
 METRICS = "metrics.jsonl"
-# The committed runs (benchmarks/results) keep their metrics gzipped: JSONL shrinks about 8x,
-# and the tree is carried to the GPU machine with a 64 MiB limit.
+# The committed runs (benchmarks/results) keep their metrics gzipped, to keep the tree small.
 METRICS_GZ = METRICS + ".gz"
 
 

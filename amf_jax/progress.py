@@ -172,7 +172,7 @@ class Bar(_Display):
         self._show(f"warm-up 0/{self._warmup}" if self._steps == 0 and self._warmup else "train")
 
     def _show(self, description: str, row: dict | None = None) -> None:
-        fmt = log_lib._fmt
+        fmt = log_lib.fmt_value
         if row is not None:
             self._fields = {
                 "stats": f"R {fmt(row.get('episode_return'), '.1f')}  "

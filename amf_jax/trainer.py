@@ -1,4 +1,4 @@
-"""The AMF trainer (Algorithm 1, DESIGN.md §1): pure `init`, `iteration` and `train`.
+"""The AMF trainer (Algorithm 1, docs/design.md §1): pure `init`, `iteration` and `train`.
 
 One iteration = model phase (trust-region ensemble update + EM from the replay buffer, keeping
 the 1-step snapshot) -> rollout phase (num_envs × unroll_length steps of the vmapped delayed

@@ -500,16 +500,6 @@ METRICS_GZ = "metrics.jsonl.gz"  # amf_jax.plot.METRICS_GZ (not imported: jax ta
 
 
 SWEEP_FILE = "sweep.json"  # amf_jax.sweep.SWEEP_FILE (not imported: jax takes seconds)
-# amf_jax.config.HOST_KEYS, likewise: how a run is kept and shown, not what it computes.
-HOST_KEYS = (
-    "run_dir",
-    "resume",
-    "overwrite",
-    "checkpoint_every",
-    "checkpoint_minutes",
-    "keep_checkpoints",
-    "progress",
-)
 
 
 def _thin(text: str, every: int) -> str:
@@ -673,7 +663,7 @@ def _join_halves(files: list) -> list:
     both halves' metrics rows (each row names its seed), the config of ten seeds from the
     first seed on, run_info's starts of both, and a wall.json of the two halves side by side
     (wall time the longer one's, `halves` both records). ValueError where a half comes without
-    its other half or the two differ in more than their seeds and host-loop keys (HOST_KEYS:
+    its other half or the two differ in more than their seeds and host-loop keys (`HOST_KEYS`:
     checkpoint_every and the like; the first half's are kept)."""
     import yaml  # here only: a dependency of the trainer's config, not of this script
 
@@ -693,6 +683,8 @@ def _join_halves(files: list) -> list:
         for need in ("config.yaml", "wall.json", "metrics.jsonl"):
             if need not in a or need not in b:
                 raise ValueError(f"{whole}: a half without its {need}")
+        from amf_jax.config import HOST_KEYS  # only for halves: jax takes seconds to import
+
         ca, cb = yaml.safe_load(a["config.yaml"]), yaml.safe_load(b["config.yaml"])
         differ = sorted(
             k for k in {*ca, *cb} - {"seed", "num_seeds", *HOST_KEYS} if ca.get(k) != cb.get(k)

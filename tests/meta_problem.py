@@ -1,11 +1,16 @@
 """A small float64 meta problem (policy, batch, minibatch, spec) for the meta-gradient tests
-of test_meta.py and test_center.py."""
+of test_meta.py and test_center.py, and the meta-objective and its α-gradient as compiled
+programs (op by op, J's few hundred operations would each compile on their first call)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from amf_jax import fusion, meta, networks, ppo
+
+# J(α, policy, batch, idx, spec) and ∇_α J, one compiled program per spec.
+objective = jax.jit(meta.meta_objective, static_argnums=4)
+grad = jax.jit(jax.grad(meta.meta_objective), static_argnums=4)
 
 
 def make(seed: int = 0, dead_input: bool = False, inputs=(2.0, 0.0), **spec_kw):
@@ -18,16 +23,17 @@ def make(seed: int = 0, dead_input: bool = False, inputs=(2.0, 0.0), **spec_kw):
     net = networks.make_policy(o, a, (8, 8))
     params = jax.tree.map(lambda p: jnp.asarray(p, jnp.float64), net.init(jax.random.PRNGKey(seed)))
     tx = ppo.make_optimizer(3e-3, 0.5, 1000)
-    opt_state = tx.init(params)
+    opt_state = jax.jit(tx.init)(params)
+    update = jax.jit(lambda g, s: tx.update(g, s, params)[1])
     for _ in range(3):  # give Adam non-trivial moments, as mid-training
         g = jax.tree.map(lambda p: jnp.asarray(rng.normal(size=p.shape) * 0.1), params)
         if dead_input:  # the first layer's kernel [o, hidden]: no gradient from input 0
             g = jax.tree.map(lambda x: x.at[0].set(0.0) if x.shape[:1] == (o,) else x, g)
-        _, opt_state = tx.update(g, opt_state, params)
+        opt_state = update(g, opt_state)
     obs = jnp.asarray(rng.normal(size=(t, e, o)))
     if dead_input:
         obs = obs.at[..., 0].set(0.0)
-    mean, log_std = net.apply(params, obs)
+    mean, log_std = jax.jit(net.apply)(params, obs)
     action = mean + jnp.exp(log_std) * jnp.asarray(rng.normal(size=(t, e, a)))
     batch = meta.MetaBatch(
         obs=obs,

@@ -193,8 +193,8 @@ def test_float32_agrees_with_float64_across_the_branch_switch(x64):
     def run(dtype):
         rr = jnp.asarray(r, dtype)
         a = jnp.asarray(alphas, dtype)
-        value = jax.vmap(lambda al: fusion.alpha_fuse(rr, al))(a)
-        grad = jax.vmap(jax.grad(lambda al: jnp.sum(fusion.alpha_fuse(rr, al))))(a)
+        value = jax.jit(jax.vmap(lambda al: fusion.alpha_fuse(rr, al)))(a)
+        grad = jax.jit(jax.vmap(jax.grad(lambda al: jnp.sum(fusion.alpha_fuse(rr, al)))))(a)
         return np.asarray(value, np.float64), np.asarray(grad, np.float64)
 
     v32, g32 = run(jnp.float32)

@@ -21,8 +21,8 @@ def _problem(inner: str, seed: int = 0, dead_input: bool = False):
 @pytest.mark.parametrize("alpha", [0.0, 1.0, 0.7, -2.5, 4.0])
 def test_meta_gradient_matches_central_finite_differences(x64, inner, alpha):
     policy, batch, idx, spec = _problem(inner)
-    f = lambda a: meta.meta_objective(a, policy, batch, idx, spec)  # noqa: E731
-    grad = float(jax.jit(jax.grad(f))(jnp.asarray(alpha)))
+    f = lambda a: meta_problem.objective(a, policy, batch, idx, spec)  # noqa: E731
+    grad = float(meta_problem.grad(jnp.asarray(alpha), policy, batch, idx, spec))
     h = 1e-5
     fd = (float(f(jnp.asarray(alpha + h))) - float(f(jnp.asarray(alpha - h)))) / (2 * h)
     assert np.isfinite(grad)
@@ -41,8 +41,8 @@ def test_meta_gradient_through_adam_is_finite_with_an_input_that_never_moves(x64
     nu = [s.nu for s in jax.tree.leaves(policy.opt_state, is_leaf=lambda x: hasattr(x, "nu"))
           if hasattr(s, "nu")]  # fmt: skip
     assert any(bool(jnp.any(v == 0.0)) for v in jax.tree.leaves(nu))
-    f = lambda a: meta.meta_objective(a, policy, batch, idx, spec)  # noqa: E731
-    grad = float(jax.jit(jax.grad(f))(jnp.asarray(alpha)))
+    f = lambda a: meta_problem.objective(a, policy, batch, idx, spec)  # noqa: E731
+    grad = float(meta_problem.grad(jnp.asarray(alpha), policy, batch, idx, spec))
     h = 1e-5
     fd = (float(f(jnp.asarray(alpha + h))) - float(f(jnp.asarray(alpha - h)))) / (2 * h)
     assert np.isfinite(grad) and abs(grad) > 1e-9
@@ -51,9 +51,7 @@ def test_meta_gradient_through_adam_is_finite_with_an_input_that_never_moves(x64
     f32 = lambda tree: jax.tree.map(  # noqa: E731
         lambda x: x.astype(jnp.float32) if getattr(x, "dtype", None) == jnp.float64 else x, tree
     )
-    g32 = jax.grad(meta.meta_objective)(
-        jnp.asarray(alpha, jnp.float32), f32(policy), f32(batch), idx, spec
-    )
+    g32 = meta_problem.grad(jnp.asarray(alpha, jnp.float32), f32(policy), f32(batch), idx, spec)
     assert np.isfinite(float(g32)) and float(g32) == pytest.approx(grad, rel=0.05)
 
 
@@ -61,7 +59,7 @@ def test_meta_objective_depends_on_alpha_only_through_the_inner_step(x64):
     policy, batch, idx, spec = _problem("sgd")
     # With β = 0 the total reward has no intrinsic part, so J does not depend on α.
     spec0 = meta.MetaSpec(**{**spec.__dict__, "beta": 0.0})
-    g = jax.grad(meta.meta_objective)(jnp.asarray(0.3), policy, batch, idx, spec0)
+    g = meta_problem.grad(jnp.asarray(0.3), policy, batch, idx, spec0)
     assert float(g) == 0.0
 
 
@@ -76,13 +74,14 @@ def test_meta_step_ascends_and_skips_non_finite(x64):
     policy, batch, idx, spec = _problem("sgd")
     tx = meta.make_meta_optimizer(0.01, 100, eps=1e-8, clip=0.0)  # plain Adam
     alpha = jnp.asarray(0.0)
-    new, _, m = meta.meta_step(alpha, tx.init(alpha), policy, batch, idx, spec, tx)
-    g = jax.grad(meta.meta_objective)(alpha, policy, batch, idx, spec)
+    step = jax.jit(meta.meta_step, static_argnums=(5, 6))
+    new, _, m = step(alpha, tx.init(alpha), policy, batch, idx, spec, tx)
+    g = meta_problem.grad(alpha, policy, batch, idx, spec)
     # Adam's first step is lr·g/(|g| + ε) ≈ lr·sign(g) upward.
     assert float(new) == pytest.approx(0.01 * np.sign(float(g)), rel=1e-3)
     assert float(m["meta/skipped"]) == 0.0
     bad = batch._replace(intrinsic_input=batch.intrinsic_input.at[0, 0, 0].set(jnp.nan))
-    new, _, m = meta.meta_step(alpha, tx.init(alpha), policy, bad, idx, spec, tx)
+    new, _, m = step(alpha, tx.init(alpha), policy, bad, idx, spec, tx)
     assert float(new) == 0.0 and float(m["meta/skipped"]) == 1.0
 
 
@@ -113,17 +112,19 @@ def test_normalizer_hold_stops_only_the_denominators_gradient(x64):
     shifted = batch._replace(intrinsic_input=batch.intrinsic_input + 3.0)  # |mean f| > 1
     hold = dataclasses.replace(spec, normalizer="hold")
     alpha, h = 0.7, 1e-5
-    fused = lambda a, b: spec.fuse(a, b.intrinsic_input)  # noqa: E731
+    fused = jax.jit(lambda a, b: spec.fuse(a, b.intrinsic_input))
+    reward = jax.jit(meta.intrinsic_reward, static_argnums=2)
+    slope = jax.jit(jax.jacfwd(meta.intrinsic_reward), static_argnums=2)
     for b in (shifted, batch):
-        r_diff = meta.intrinsic_reward(alpha, b, spec)
-        r_hold = meta.intrinsic_reward(alpha, b, hold)
+        r_diff = reward(alpha, b, spec)
+        r_hold = reward(alpha, b, hold)
         np.testing.assert_allclose(r_hold, r_diff, rtol=1e-12)  # the same value
         # d r_int / dα with the denominator held = (df/dα) / max(|mean f|, 1), by differences.
         denominator = max(abs(float(jnp.mean(fused(alpha, b)))), 1.0)
         df = (fused(alpha + h, b) - fused(alpha - h, b)) / (2 * h)
-        got = jax.jacfwd(meta.intrinsic_reward)(alpha, b, hold)
+        got = slope(alpha, b, hold)
         np.testing.assert_allclose(got, df / denominator, rtol=1e-6, atol=1e-9)
-    g = lambda b, s: jax.grad(meta.meta_objective)(alpha, policy, b, idx, s)  # noqa: E731
+    g = lambda b, s: meta_problem.grad(jnp.asarray(alpha), policy, b, idx, s)  # noqa: E731
     assert float(g(shifted, hold)) != pytest.approx(float(g(shifted, spec)), rel=1e-3)
     np.testing.assert_allclose(float(g(batch, hold)), float(g(batch, spec)), rtol=1e-10)
     with pytest.raises(ValueError, match="normalizer"):

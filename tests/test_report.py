@@ -256,13 +256,6 @@ def test_seed_halves_import_as_the_run_of_ten_seeds(tmp_path, capsys):
         assert not (tmp_path / "o").exists()
 
 
-def test_experiments_host_keys_are_the_configs():
-    # experiments.py keeps its own copy (it does not import jax); the halves' join reads it.
-    from amf_jax import config as config_lib
-
-    assert experiments.HOST_KEYS == config_lib.HOST_KEYS
-
-
 def test_experiment_overrides_replace_keys_of_the_same_name():
     assert experiments._merge(["a=1", "b=2"], ["b=3", "c=4"]) == ["a=1", "b=3", "c=4"]
 

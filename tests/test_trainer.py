@@ -82,7 +82,7 @@ def test_intrinsic_input_is_eq15_on_the_batch(tiny_amf_run):
     t, e = batch.reward.shape
     got = np.asarray(batch.intrinsic_input).reshape(k, t * e)
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-3)
-    g = jax.grad(meta.meta_objective)(
+    g = jax.jit(jax.grad(meta.meta_objective), static_argnums=4)(
         state.intrinsic.alpha, state.policy, batch, jnp.arange(32), trainer.meta_spec
     )
     assert np.isfinite(float(g))

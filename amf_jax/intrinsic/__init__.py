@@ -1,31 +1,7 @@
 """Intrinsic-reward methods behind one contract, registered by name (docs/design.md §2–3).
 
-Every method is a factory `make(cfg, obs_size, action_size) -> dict` of the fields below,
-which `make` turns into an :class:`IntrinsicModule`:
-
-- `init(key) -> state`: a NamedTuple of arrays with a fixed structure.
-- `update(state, replay_state, obs_stats, key) -> (state, metrics)`: the model phase, before
-  the rollout (Alg. 1 line 8). Methods the paper runs without a replay buffer (curiosity,
-  infogain, disagreement) train on its newest transitions only, i.e. the previous rollout.
-- `reward_input(state, traj, obs_stats) -> inputs`: what the fusion fuses, without gradient;
-  [K, T, E] for the model-error methods (for AMF the r^j of eq. 15), any pytree otherwise.
-- `fuse(meta_params, inputs) -> [T, E]`: the intrinsic reward before the normalisation (16);
-  the meta-gradient flows through it into `meta_params`.
-- `meta_params(state)` / `with_meta_params(state, p)`: the meta-learned parameters (α, the
-  fusion network ξ, the module's η: any pytree; a placeholder where nothing is learned).
-- `metrics(state, inputs) -> dict` (optional): flat dict of scalar (or [K]) arrays.
-- `diagnostics(state, traj, obs_stats) -> dict` (optional, default none): metrics that need
-  the rollout itself (AMF's decomposition of r^j into its ensemble and progress parts).
-- `learns_meta`: whether the trainer takes meta-steps on `meta_params`.
-- `normalize` (optional, default True): whether eq. 16 applies (False for the LIRPG module,
-  whose r_η is already in [−1, 1], App. D).
-- `replay_window` (optional, default None): how many of the newest transitions `update`
-  reads, or None where it samples the whole buffer. The trainer then keeps only that many
-  (at least one rollout) instead of `replay_capacity`: 0 for PPO and the module, which read
-  none, the model batch for curiosity, infogain and disagreement. The results are the same;
-  the state, its checkpoints and a sweep's memory lose the unread buffer (1.1M transitions a
-  seed at App. D's capacity, ≈ 110 MB of Hopper float32 per seed).
-
+Every method is a factory `make(cfg, obs_size, action_size) -> dict` of the fields of
+:class:`IntrinsicModule`, which :func:`make` completes with the defaults of the optional ones.
 One meta-step (`meta.meta_step`) serves every method with `learns_meta`; the trainer has no
 method-specific code path.
 """
@@ -49,6 +25,34 @@ from amf_jax.intrinsic import (
 
 
 class IntrinsicModule(NamedTuple):
+    """One intrinsic-reward method as pure functions and static flags.
+
+    - `init(key) -> state`: a NamedTuple of arrays with a fixed structure.
+    - `update(state, replay_state, obs_stats, key) -> (state, metrics)`: the model phase,
+      before the rollout (Alg. 1 line 8). Methods the paper runs without a replay buffer
+      (curiosity, infogain, disagreement) train on its newest transitions only, i.e. the
+      previous rollout.
+    - `reward_input(state, traj, obs_stats) -> inputs`: what the fusion fuses, without
+      gradient; [K, T, E] for the model-error methods (for AMF the r^j of eq. 15), any pytree
+      otherwise.
+    - `fuse(meta_params, inputs) -> [T, E]`: the intrinsic reward before the normalisation
+      (16); the meta-gradient flows through it into `meta_params`.
+    - `meta_params(state)` / `with_meta_params(state, p)`: the meta-learned parameters (α, the
+      fusion network ξ, the module's η: any pytree; a placeholder where nothing is learned).
+    - `metrics(state, inputs) -> dict` (optional): flat dict of scalar (or [K]) arrays.
+    - `diagnostics(state, traj, obs_stats) -> dict` (optional, default none): metrics that
+      need the rollout itself (AMF's decomposition of r^j into its ensemble and progress
+      parts).
+    - `learns_meta`: whether the trainer takes meta-steps on `meta_params`.
+    - `normalize` (optional, default True): whether eq. 16 applies (False for the LIRPG
+      module, whose r_η is already in [−1, 1], App. D).
+    - `replay_window` (optional, default None): how many of the newest transitions `update`
+      reads, or None where it samples the whole buffer. The trainer then keeps only that many
+      (at least one rollout) instead of `replay_capacity`: 0 for PPO and the module, which
+      read none, the model batch for curiosity, infogain and disagreement. The results are
+      the same; the state, its checkpoints and a sweep's memory lose the unread buffer.
+    """
+
     init: Callable
     update: Callable
     reward_input: Callable

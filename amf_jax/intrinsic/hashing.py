@@ -10,16 +10,13 @@ current batch (as Tang et al. count a batch before computing its bonuses); eq. 1
 normalises and β (Table 1) weighs it.
 
 The counts are committed in the model phase: every transition pushed into the replay buffer
-since the previous model phase is counted once — the whole warm-up (App. D: hashing is one of
-the methods with a replay buffer, pre-filled by the B = 40 batches of the initial policy)
-at the first training iteration, one rollout afterwards. Decision: the new transitions are
-counted one window of a rollout at a time, ⌈new / L⌉ windows in a loop (the warm-up's 40 at
-the first phase, one after it), never the whole buffer at once. Under `jax.vmap` over seeds
-the per-seed count is batched, so a `lax.cond` between a window and the whole buffer became
-a select of both: the whole buffer went through the hash at every phase, and for ten seeds of
-Humanoid that branch alone asked for a 10 GiB copy of next_obs. The counts (integer sums) are
-the same either way. If exactly `replay_capacity` transitions arrived since the last phase
-none is counted (the ring pointer cannot tell), which the trainer never does.
+since the previous model phase is counted once (at the first training iteration the whole
+warm-up, App. D's B = 40 batches of the initial policy; one rollout afterwards). Decision:
+the new transitions are counted one rollout window at a time, ⌈new / L⌉ windows in a loop,
+never the whole buffer at once: under `jax.vmap` over seeds a `lax.cond` between a window and
+the whole buffer would become a select of both and hash the whole buffer at every phase. If
+exactly `replay_capacity` transitions arrived since the last phase none is counted (the ring
+pointer cannot tell), which the trainer never does.
 """
 
 from typing import NamedTuple

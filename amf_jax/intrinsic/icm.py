@@ -5,16 +5,15 @@ ICM: an encoder φ(s) (MLP of `method.model.hidden`, tanh, linear output of
 f(φ(s), a) -> φ̂(s'), all MLP(64, 64, tanh), trained jointly by Adam on
 (1 − w)·L_inv + w·L_fwd with w = `method.forward_weight` (ICM's β = 0.2), L_inv = ½‖â − a‖²
 (continuous actions) and L_fwd = ½‖f(φ(s), a) − φ(s')‖², gradients of both into φ as in
-ICM's joint objective. Curiosity's intrinsic reward is the forward error in feature space,
-e_f = ½‖f(φ(s), a) − φ(s')‖².
+ICM's joint objective. Curiosity's intrinsic reward is the per-sample forward error e_f.
 
 Information gain with homeostasis adds an action-free forward model m(φ(s)) -> φ̂(s') (same
 sizes, trained by ½‖m(φ(s)) − sg[φ(s')]‖², so it learns E_π[φ(s')|s] without shaping φ)
-and rewards r = e_f + h·(e_m − e_f), where e_m = ½‖m(φ(s)) − φ(s')‖². Decision (our reading
-of de Abril & Kanai, whose text was not at hand): with unit-variance Gaussian predictors,
-e_m − e_f estimates log p(s'|s,a) − log p(s'|s), the information the action carries about
-the next state — the local term of their information-gain Bellman equation; weighting it by h
-(Table 1) regulates the plain curiosity e_f, which alone is drawn to unpredictable noise.
+and rewards r = e_f + h·(e_m − e_f), e_m = ½‖m(φ(s)) − φ(s')‖². Decision (our reading of
+de Abril & Kanai): with unit-variance Gaussian predictors e_m − e_f estimates
+log p(s'|s,a) − log p(s'|s), the information the action carries about the next state (the
+local term of their information-gain Bellman equation); weighted by h (Table 1) it
+regulates the plain curiosity e_f, which alone is drawn to unpredictable noise.
 
 Both run without a replay buffer in the paper: each model phase fits on the newest
 L' = `method.model.batch_size` transitions (at the paper's sizes the previous rollout), N'
