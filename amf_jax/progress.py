@@ -12,6 +12,7 @@ host does between chunks (logging, checkpoints) and not only the compiled chunk 
 `metrics.jsonl`). The bar fits 80 columns.
 """
 
+import datetime
 import sys
 import time
 
@@ -232,3 +233,65 @@ def make(
         mode = "bar" if sys.stdout.isatty() else "lines"
     cls = {"bar": Bar, "lines": Lines}.get(mode, Off)
     return cls(total_steps, total_iterations, warmup, done_steps, num_seeds)
+
+
+class Sweep:
+    """A sweep's program as a whole: iterations, env steps/s over all lanes, ETA, and the best
+    and worst variant's return (mean over its seeds). Modes as `make`'s."""
+
+    def __init__(self, mode: str, total: int, num_v: int, num_s: int, label: str, indices):
+        if mode == "auto":
+            mode = "bar" if sys.stdout.isatty() else "lines"
+        self._mode, self._total, self._num_s = mode, total, num_s
+        self._lanes, self._label, self._indices = num_v * num_s, label, list(indices)
+        self._bar = None
+        if mode == "bar":
+            self._bar = progress.Progress(
+                progress.TextColumn("[bold]{task.description}"),
+                progress.BarColumn(),
+                progress.MofNCompleteColumn(),
+                progress.TextColumn("it  {task.fields[sps]} env steps/s"),
+                progress.TimeRemainingColumn(),
+                progress.TextColumn("{task.fields[spread]}"),
+                refresh_per_second=4,
+            )
+            self._bar.start()
+            self._task = self._bar.add_task(label, total=total, sps="-", spread="")
+
+    def spread(self, means: list) -> str:
+        """`return best R (variant i) worst R (variant j)` over the variants logged."""
+        got = [
+            (m["episode_return"], i)
+            for m, i in zip(means, self._indices, strict=True)
+            if m is not None and m.get("episode_return") is not None
+        ]
+        if not got:
+            return "return -"
+        (best, i), (worst, j) = max(got), min(got)
+        return f"return best {best:.1f} (variant {i}) worst {worst:.1f} (variant {j})"
+
+    def update(self, means: list, done: int, seconds_per_iteration: float) -> None:
+        """After a chunk: `means` per variant (a seed mean row, or None), the iteration."""
+        rows = [m for m in means if m is not None]
+        # A row's sps is one variant's (its seeds'); the sweep's is that times the variants.
+        sps = f"{rows[0]['sps'] * self._lanes / self._num_s:.0f}" if rows else "-"
+        eta = datetime.timedelta(seconds=round((self._total - done) * seconds_per_iteration))
+        if self._bar is not None:
+            self._bar.update(self._task, completed=done, sps=sps, spread=self.spread(means))
+        elif self._mode == "lines":
+            steps = f"steps {rows[0]['env_steps']}" if rows else "warm-up"
+            print(
+                f"{self._label}  it {done}/{self._total}  {steps}  {self.spread(means)}  "
+                f"sps {sps} ({self._lanes} lanes)  ETA {eta}",
+                flush=True,
+            )
+
+    def note(self, text: str) -> None:
+        if self._bar is not None:
+            self._bar.console.print(text)
+        elif self._mode != "off":
+            print(text, flush=True)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()

@@ -26,6 +26,7 @@ from pathlib import Path
 import jax
 
 from amf_jax import config as config_lib
+from amf_jax import runner
 from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 
@@ -38,7 +39,7 @@ def bench(method: str, overrides: list[str], repeats: int, seeds: int = 1) -> di
     init, iteration = trainer.init, trainer.iteration
     key = jax.random.PRNGKey(0)
     if seeds > 1:
-        init, iteration = jax.vmap(init), train_mod.seeds_iteration(trainer)
+        init, iteration = jax.vmap(init), runner.seeds_iteration(trainer)
         key = jax.random.split(key, seeds)
 
     state = jax.jit(init)(key)

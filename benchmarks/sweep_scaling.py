@@ -8,7 +8,7 @@
 Hopper AMF (`preset=paper` unless --preset), L lanes = L/seeds variants of env.beta (a log grid
 from 0.02 down) x --seeds seeds, built by amf_jax.sweep exactly as `python -m amf_jax.train -m
 env.beta=...` builds them. Each L runs in a fresh subprocess (so the peak device memory is its
-own). The CLI's chunk program (train.make_chunk_program over the lanes) and each phase alone
+own). The CLI's chunk program (runner.make_chunk_program over the lanes) and each phase alone
 (model phase, rollout, PPO + meta = trainer.phases, over the same lanes, the state donated as
 the chunk program donates it) are traced, then compiled on threads at once (`compile_s`:
 tracing and compiling them; `trace_s`: building the lanes and running their init). The
@@ -73,8 +73,8 @@ def _memory(compiled) -> dict:
 
 
 def _compile_all(lanes, state, iters: int, phases: bool) -> tuple[dict, float]:
-    """The chunk program of the CLI (sweep.Lanes.program: train.make_chunk_program over the
-    lanes) and, with `phases`, each phase alone, all with the state donated; traced one after
+    """The chunk program of the CLI (lanes.Lanes.program: runner.make_chunk_program over
+    the lanes) and, with `phases`, each phase alone, all with the state donated; traced one after
     another, then compiled on threads at once (XLA compiles outside the GIL).
     -> ({name: compiled}, seconds of tracing and compiling them)."""
     import jax
@@ -141,6 +141,7 @@ def measure(lanes_n: int, seeds: int, preset: str, overrides: list[str], iters: 
     import jax
     import numpy as np
 
+    from amf_jax import lanes as lanes_lib
     from amf_jax import sweep
 
     if lanes_n % seeds:
@@ -151,7 +152,7 @@ def measure(lanes_n: int, seeds: int, preset: str, overrides: list[str], iters: 
     plan = sweep.plan([*argv, *overrides])
     cfg = plan.configs[0]
     t0 = time.perf_counter()
-    lanes = sweep.make_lanes(plan.configs, ["env.beta"])
+    lanes = lanes_lib.make_lanes(plan.configs, ["env.beta"])
     state = jax.jit(lanes.init)(lanes.keys)
     replay = jax.eval_shape(lambda s: s.replay, state)
     replay_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(replay)) // lanes_n

@@ -13,8 +13,8 @@ import jax
 import pytest
 import yaml
 
+from amf_jax import compose, runner, train
 from amf_jax import config as config_lib
-from amf_jax import train
 
 
 def _main(capsys, *argv) -> tuple[int, str, str]:
@@ -41,8 +41,8 @@ def test_help_lists_every_group_choice_and_the_main_keys(capsys, flag):
     rc, out, err = _main(capsys, flag)
     assert rc == 0 and err == ""
     assert out.startswith("usage: python -m amf_jax.train ")
-    for group in train.GROUPS:
-        for choice in train.group_choices(group):
+    for group in compose.GROUPS:
+        for choice in compose.group_choices(group):
             assert choice in out, (group, choice)
     assert "(default hopper)" in out and "(default amf)" in out and "(default paper)" in out
     for key in train.HELP_KEYS:
@@ -88,7 +88,7 @@ def test_bad_options_are_one_line_exit_2(capsys, argv, key, says):
 
 def test_a_copy_of_the_configs_with_edits_is_used_by_config_dir(tmp_path, capsys):
     copy = tmp_path / "cfg"
-    shutil.copytree(train.CONFIG_DIR, copy)
+    shutil.copytree(compose.CONFIG_DIR, copy)
     (copy / "env" / "hopper.yaml").write_text(
         (copy / "env" / "hopper.yaml").read_text().replace("delay: 40", "delay: 7")
     )
@@ -128,7 +128,7 @@ def _saved_run(tmp_path, overrides) -> str:
 
 def _refusal(overrides) -> str:
     with pytest.raises(config_lib.ConfigError) as err:
-        train.check_resume(train.load_config(overrides))
+        compose.check_resume(train.load_config(overrides))
     return str(err.value)
 
 
@@ -139,7 +139,7 @@ def test_resume_overrides_are_composed_on_the_runs_config_and_name_only_what_cha
         f"resume: {run} was trained with a different config: ppo.clip (run: 0.2, now: 0.3)"
     )
     # The run's own values and host-loop keys: no refusal, the run's config.
-    cfg = train.check_resume(
+    cfg = compose.check_resume(
         train.load_config([f"resume={run}", "env=ant", "ppo.clip=0.2", "checkpoint_minutes=1"])
     )
     assert (cfg.env.name, cfg.method.name, cfg.total_steps, cfg.seed) == ("ant", "ppo", 4096, 3)
@@ -242,10 +242,10 @@ def test_other_runtime_errors_are_not_hidden(monkeypatch):
 )
 def test_chunks_keep_log_every_and_stop_at_the_end_of_the_warm_up_and_the_run(done, want):
     # env=ant at the paper's sizes: 40 warm-up + 489 training iterations = 529, log_every=5.
-    assert train.chunk_size(done, 529, 40, 5) == want
+    assert runner.chunk_size(done, 529, 40, 5) == want
     sizes, at = [], 0
     while at < 529:
-        sizes.append(train.chunk_size(at, 529, 40, 5))
+        sizes.append(runner.chunk_size(at, 529, 40, 5))
         at += sizes[-1]
     assert sizes == [5] * 8 + [5] * 97 + [4]
 
@@ -265,7 +265,7 @@ def test_a_checkpoint_is_due_when_both_chunks_and_minutes_have_passed(
     every, minutes, chunks, seconds, due
 ):
     cfg = config_lib.TrainConfig(checkpoint_every=every, checkpoint_minutes=minutes)
-    assert train._checkpoint_due(cfg, chunks, seconds) is due
+    assert runner.checkpoint_due(cfg, chunks, seconds) is due
 
 
 def test_negative_checkpoint_minutes_is_a_bad_config(capsys):

@@ -83,7 +83,7 @@ def test_wheel_holds_every_config_and_the_license(installed):
 
 def test_installed_copy_reads_its_own_configs(installed):
     site = installed[0]
-    code = "import amf_jax, amf_jax.train as t; print(amf_jax.__file__); print(t.CONFIG_DIR)"
+    code = "import amf_jax, amf_jax.compose as c; print(amf_jax.__file__); print(c.CONFIG_DIR)"
     proc = _run(installed, "-c", code)
     assert proc.returncode == 0, proc.stderr[-3000:]
     module, config_dir = proc.stdout.split()

@@ -810,7 +810,7 @@ def _sens_part(src: Path, beta: float, last, status="finished") -> Path:
     _sens_sweep(src / "made", "amf", {beta: last})
     part.mkdir(parents=True)
     (src / "made" / "sens_hopper_amf" / "0").rename(part / "0")
-    sweep._write_sweep(part, argv, plan)
+    sweep.write_sweep(part, argv, plan)
     (part / "wall.json").write_text(json.dumps({"wall_s": 100 * beta}))
     return part
 

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 import pytest
 
-from amf_jax import checkpoint
+from amf_jax import checkpoint, compose, runner
 from amf_jax import logging as log_lib
 from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
@@ -302,7 +302,7 @@ def test_first_nonfinite_names_the_leaf_path():
 def test_config_diff_lists_changed_leaves_but_not_host_keys():
     saved = {"seed": 0, "run_dir": "a", "resume": "", "ppo": {"clip": 0.2, "hidden": [64, 64]}}
     now = {"seed": 0, "run_dir": "b", "resume": "a", "ppo": {"clip": 0.2, "hidden": (64, 32)}}
-    assert train_mod._config_diff(saved, now) == ["ppo.hidden (run: [64, 64], now: (64, 32))"]
+    assert compose.config_diff(saved, now) == ["ppo.hidden (run: [64, 64], now: (64, 32))"]
 
 
 def _events(folder) -> list:
@@ -351,11 +351,11 @@ def test_progress_line_shows_the_mean_over_seeds():
             (5, 2, None, [0.0, 1.0]),
         ]
     ]
-    row = train_mod.seed_mean(rows)  # iteration 5; the last seed's None left out
+    row = runner.seed_mean(rows)  # iteration 5; the last seed's None left out
     assert row["seeds"] == 3 and row["iteration"] == 5 and row["env_steps"] == 320
     assert row["episode_return"] == 25.0
     np.testing.assert_allclose(row["amf/q"], [0.5, 0.5])
-    assert train_mod.seed_mean(rows[:2]) == rows[1]
+    assert runner.seed_mean(rows[:2]) == rows[1]
     buf = io.StringIO()
     log_lib.headline(row, 10, buf)
     assert "return 25.0 (mean of 3 seeds)" in buf.getvalue()

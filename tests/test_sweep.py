@@ -17,6 +17,7 @@ import yaml
 
 from amf_jax import checkpoint, sweep
 from amf_jax import config as config_lib
+from amf_jax import lanes as lanes_lib
 from amf_jax import train as train_lib
 from amf_jax import trainer as trainer_lib
 
@@ -119,9 +120,9 @@ def test_every_sweepable_key_traces_inside_one_program(method):
     base = train_lib.load_config(
         ["env=toy", f"method={method}", "preset=smoke", "method.meta_lr=0.01"]
     )
-    scaled = lambda f: {k: float(sweep._get(base, k)) * f for k in sweep.SWEEPABLE}  # noqa: E731
+    scaled = lambda f: {k: float(lanes_lib.value(base, k)) * f for k in sweep.SWEEPABLE}  # noqa: E731
     cfgs = [config_lib.validate(sweep.substitute(base, scaled(f))) for f in (1.0, 0.5)]
-    lanes = sweep.make_lanes(cfgs, list(sweep.SWEEPABLE))
+    lanes = lanes_lib.make_lanes(cfgs, list(sweep.SWEEPABLE))
     state = jax.eval_shape(lanes.init, lanes.keys)
     state, metrics = jax.eval_shape(lanes.iteration, state)
     assert state.iteration.shape == (2,)  # [V], one seed
