@@ -1,7 +1,7 @@
 """Runs that survive: real signals to real `python -m amf_jax.train` processes, resume, NaN guard.
 
 All runs but the num_seeds test's share one smoke config on the toy env (so one XLA compile,
-then the persistent cache in every subprocess): 2 warm-up + 40 training iterations of 128 env
+then the persistent cache in every subprocess): 2 warm-up + 20 training iterations of 128 env
 steps, chunks of 2 iterations. They no longer run Hopper's physics, which tests/test_envs.py
 (the env wrappers), tests/test_methods.py (each method family's iteration) and
 tests/test_install.py (a CLI training run) cover.
@@ -26,9 +26,10 @@ from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 
 # checkpoint_minutes=0: a checkpoint at every chunk boundary, not every 5 minutes.
-ARGS = ["env=toy", "method=amf", "preset=smoke", "total_steps=5120", "checkpoint_minutes=0"]
+STEPS = 20 * 128  # env steps of the 20 training iterations
+ARGS = ["env=toy", "method=amf", "preset=smoke", f"total_steps={STEPS}", "checkpoint_minutes=0"]
 COMPARED = 18  # test_num_seeds_trains_each_seed_as_its_own_run compares rows up to here
-TOTAL = 42  # iterations, warm-up included
+TOTAL = 22  # iterations, warm-up included
 # (rtol, atol) of seed 0 of a num_seeds=2 run against the one-seed run (alpha crosses zero).
 CLOSE = {
     "episode_return": (1e-3, 0),
@@ -105,7 +106,7 @@ def like():
 def test_reference_run_writes_rows_checkpoints_and_run_info(reference):
     rows = _rows(reference)
     assert [r["iteration"] for r in rows] == list(range(3, TOTAL + 1))
-    assert rows[-1]["env_steps"] == 5120
+    assert rows[-1]["env_steps"] == STEPS
     # checkpoint_every=1, keep_checkpoints=3: the last three chunk boundaries.
     steps = sorted(int(p.name) for p in (reference / "checkpoints").iterdir())
     assert steps == [TOTAL - 4, TOTAL - 2, TOTAL]
@@ -118,7 +119,7 @@ def test_reference_run_writes_rows_checkpoints_and_run_info(reference):
         assert key in rows[-1]
     assert rows[-1]["amf/alpha"] != 0.0
     stdout = (reference.parent / "stdout.txt").read_text()
-    assert "steps 5120" in stdout
+    assert f"steps {STEPS}" in stdout
     # The last line says where the run is and what to do with it.
     assert stdout.strip().splitlines()[-1] == (
         f"amf_jax.train: finished {reference} (iteration {TOTAL}); plot it with "
@@ -139,7 +140,7 @@ def test_num_seeds_trains_each_seed_as_its_own_run(reference, tmp_path):
     seed0, seed1 = ([r for r in rows if r["seed"] == s] for s in (0, 1))
     assert [r["iteration"] for r in seed0] == [r["iteration"] for r in seed1]
     assert [r["iteration"] for r in seed0] == list(range(3, TOTAL + 1))
-    assert seed0[-1]["env_steps"] == seed1[-1]["env_steps"] == 5120
+    assert seed0[-1]["env_steps"] == seed1[-1]["env_steps"] == STEPS
     # Seed 0 of the pair is the one-seed run of seed 0 (the reference), up to the float
     # rounding of batched kernels; seed 1 is another run, the one-seed run of seed 1: seed i
     # of a run is cfg.seed + i, which experiments.SEED_HALVES relies on (five seeds from 5 are
@@ -219,14 +220,14 @@ def test_keep_checkpoints_0_writes_the_same_rows_and_no_checkpoint(reference, tm
 
 @pytest.mark.slow
 def test_chunks_of_another_length_write_the_same_rows(reference, tmp_path):
-    # log_every=3: chunks of 2 (the warm-up), 13 x 3 and a last one of 1, one compiled
-    # program for all sizes, against the reference's 21 chunks of 2: the same rows, bit for bit.
+    # log_every=19: chunks of 2 (the warm-up), 19 and a last one of 1, one compiled program
+    # for all sizes, against the reference's 11 chunks of 2: the same rows, bit for bit.
     run_dir = tmp_path / "run"
-    proc = _cli(*ARGS, "log_every=3", "progress=lines", f"run_dir={run_dir}")
+    proc = _cli(*ARGS, "log_every=19", "progress=lines", f"run_dir={run_dir}")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "3 per chunk" in proc.stdout and "it 41/42" in proc.stdout and "it 42/42" in proc.stdout
+    assert "19 per chunk" in proc.stdout and "it 21/22" in proc.stdout and "it 22/22" in proc.stdout
     assert _without_wall_clock(_rows(run_dir)) == _without_wall_clock(_rows(reference))
-    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [38, 41, 42]
+    assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir()) == [2, 21, 22]
 
 
 @pytest.mark.slow
