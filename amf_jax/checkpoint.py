@@ -6,6 +6,9 @@ record (iteration, env steps, the number of metric rows written so far). orbax w
 step into a temporary folder and renames it when complete, so a run killed while saving leaves
 the previous checkpoint as the latest (the partial folder is deleted when the run is resumed);
 the last `keep` are kept. Saving is synchronous: when `save` returns, the checkpoint is on disk.
+While it saves, orbax's and tensorstore's output is held back and SIGINT/SIGTERM wait for the
+end of the save (`faults.quiet`, `faults.hold_signals`): a save that fails raises its error and
+nothing else reaches the terminal.
 
 A checkpoint damaged afterwards (a truncated data file, an emptied `_METADATA`, a non-finite
 leaf, which the NaN guard never saves) does not stop a resume: `restore_latest` moves it to
@@ -22,6 +25,8 @@ from typing import Any
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+
+from amf_jax import faults
 
 CHECKPOINT_DIR = "checkpoints"
 DAMAGED_DIR = "damaged_checkpoints"
@@ -56,15 +61,17 @@ def _flat(tree: Any) -> dict:
 
 
 def save(mngr: ocp.CheckpointManager, step: int, state: Any, record: dict) -> None:
-    """Write `state` (a pytree of arrays) and `record` (JSON) as checkpoint `step`."""
-    mngr.save(
-        step,
-        args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_flat(state)), record=ocp.args.JsonSave(record)
-        ),
-        force=True,
-    )
-    mngr.wait_until_finished()
+    """Write `state` (a pytree of arrays) and `record` (JSON) as checkpoint `step`; a
+    signal arriving meanwhile acts when it is written (or has failed)."""
+    with faults.hold_signals(), faults.quiet():
+        mngr.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(_flat(state)), record=ocp.args.JsonSave(record)
+            ),
+            force=True,
+        )
+        mngr.wait_until_finished()
 
 
 def latest_step(run_dir: str | Path) -> int | None:
@@ -121,7 +128,8 @@ def restore_latest(run_dir: str | Path, like: Any) -> tuple[Any, dict, int, list
     with ocp.CheckpointManager(path) as mngr:
         for step in sorted(mngr.all_steps(), reverse=True):
             try:  # orbax and tensorstore raise many kinds of error for a damaged file
-                state, record = restore(mngr, step, like)
+                with faults.quiet():  # and print tracebacks of their threads: the reason is kept
+                    state, record = restore(mngr, step, like)
                 if not {"iteration", "env_steps"} <= set(record):
                     raise ValueError(f"record without iteration and env_steps: {record}")
                 bad = first_nonfinite(jax.device_get(state))

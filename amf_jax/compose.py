@@ -73,6 +73,21 @@ def _check_keys(overrides: list[str], config_dir: Path) -> None:
             raise config_lib.unknown_key(key, sorted({p.partition(".")[0] for p in level}))
 
 
+# Path keys whose values may hold `=` and `,` (a sweep's variant directories are named
+# `key=value+key=value`), which Hydra's grammar reads only inside quotes.
+PATH_KEYS = ("run_dir", "resume")
+
+
+def quote_paths(overrides: list[str]) -> list[str]:
+    """`overrides` with a PATH_KEYS value that holds `=` or `,` single-quoted for Hydra."""
+    out = []
+    for item in overrides:
+        key, _, value = item.partition("=")
+        special = any(c in value for c in "=,") and not any(c in value for c in "'\"\\")
+        out.append(f"{key}='{value}'" if key.lstrip("+") in PATH_KEYS and special else item)
+    return out
+
+
 def _compose(overrides: list[str], config_dir: Path) -> dict:
     """Hydra's composition of config.yaml with `overrides`, resolved, as a plain dict."""
     from hydra import compose, initialize_config_dir
@@ -82,7 +97,7 @@ def _compose(overrides: list[str], config_dir: Path) -> dict:
 
     try:
         with initialize_config_dir(config_dir=str(config_dir), version_base=None):
-            composed = compose("config", overrides=overrides)
+            composed = compose("config", overrides=quote_paths(overrides))
         return OmegaConf.to_container(composed, resolve=True)
     except (HydraException, OmegaConfBaseException) as err:
         raise config_lib.ConfigError("overrides", _first_line(err)) from None
@@ -118,7 +133,7 @@ def _parse_overrides(overrides: list[str]) -> list:
     from hydra.errors import HydraException
 
     try:
-        return OverridesParser.create().parse_overrides(overrides)
+        return OverridesParser.create().parse_overrides(quote_paths(overrides))
     except HydraException as err:
         raise config_lib.ConfigError("overrides", _first_line(err)) from None
 

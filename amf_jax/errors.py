@@ -1,8 +1,12 @@
 """The wording of the command line's one-line errors: out of device memory, a full disk and
-file errors, each with what to do about it."""
+file errors, each with what to do about it, and where the details went (`with_log`)."""
 
+import errno
 import os
 import re
+from pathlib import Path
+
+from amf_jax import faults
 
 OOM_FIX = (
     "JAX preallocates 75% of a GPU per process, so a second run on the same GPU runs out: "
@@ -56,7 +60,26 @@ def resource_line(err: BaseException, advice: str) -> str:
 
 
 def os_error(err: OSError) -> str:
-    """One line for a file error: what failed and on which path."""
+    """One line for a file error: what failed and on which path; a full disk and a read-only
+    file system with what to do about them."""
+    if err.errno == errno.ENOSPC:
+        return f"out of disk space writing {err.filename or 'the run directory'}: {DISK_FULL_FIX}"
     if err.filename is not None:
-        return f"cannot use {err.filename}: {err.strerror or type(err).__name__}"
+        line = f"cannot use {err.filename}: {err.strerror or type(err).__name__}"
+        if err.errno == errno.EROFS:
+            line += f"; {READ_ONLY_FIX}"
+        return line
     return str(err).splitlines()[0] if str(err) else type(err).__name__
+
+
+READ_ONLY_FIX = "make it writable again; resume=RUN_DIR continues from the last complete checkpoint"
+
+
+def with_log(line: str, err: BaseException, run_dir: str | Path | None) -> str:
+    """`line` naming the log file that `faults.write_log` wrote `err`'s details to (in
+    `run_dir`, or the temporary directory where that cannot be written); `line` itself when
+    no run has started in `run_dir` (no config.yaml) or no file could be written."""
+    if run_dir is None or not (Path(run_dir) / "config.yaml").is_file():
+        return line
+    path = faults.write_log(run_dir, err)
+    return f"{line} (details: {path})" if path else line

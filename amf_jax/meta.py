@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from amf_jax import ppo
+from amf_jax import arrays, ppo
 
 MetaParams = Any
 
@@ -130,8 +130,7 @@ def total_reward(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> j
 def total_advantage(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -> jax.Array:
     """GAE of r_total = r_ext + β·r_int(α) (eq. 12) under the total-reward critic. [T, E]."""
     r_total = total_reward(meta_params, batch, spec)
-    gae = jax.vmap(ppo.gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)
-    return gae(
+    return ppo.batched_gae(
         r_total,
         batch.value,
         batch.next_value,
@@ -140,10 +139,6 @@ def total_advantage(meta_params: MetaParams, batch: MetaBatch, spec: MetaSpec) -
         spec.gamma,
         spec.lam,
     )
-
-
-def _flat(x: jax.Array) -> jax.Array:
-    return x.reshape((-1,) + x.shape[2:])
 
 
 NU_FLOOR = 1e-20  # the inner Adam step's least second moment (see _floor_second_moments)
@@ -178,8 +173,10 @@ def inner_step(
     policy: PolicyState, batch: MetaBatch, idx: jax.Array, advantage: jax.Array, spec: MetaSpec
 ) -> Any:
     """θ̃ = one policy step on the total-reward PPO loss of minibatch idx [M] (eq. 6)."""
-    obs, action, log_prob = (_flat(x)[idx] for x in (batch.obs, batch.action, batch.log_prob))
-    adv = ppo.standardize(_flat(advantage)[idx])
+    obs, action, log_prob = (
+        arrays.merge_leading(x)[idx] for x in (batch.obs, batch.action, batch.log_prob)
+    )
+    adv = ppo.standardize(arrays.merge_leading(advantage)[idx])
 
     def loss(params):
         return ppo.policy_loss(
@@ -211,8 +208,10 @@ def meta_objective(
     """
     advantage = total_advantage(meta_params, batch, spec)
     params_tilde = inner_step(policy, batch, idx, advantage, spec)
-    obs, action, log_prob = (_flat(x)[idx] for x in (batch.obs, batch.action, batch.log_prob))
-    ext_adv = ppo.standardize(jax.lax.stop_gradient(_flat(batch.ext_advantage)[idx]))
+    obs, action, log_prob = (
+        arrays.merge_leading(x)[idx] for x in (batch.obs, batch.action, batch.log_prob)
+    )
+    ext_adv = ppo.standardize(jax.lax.stop_gradient(arrays.merge_leading(batch.ext_advantage)[idx]))
     new_log_prob, _ = ppo.policy_log_prob(spec.policy_apply, params_tilde, obs, action)
     return ppo.clipped_surrogate(new_log_prob, log_prob, ext_adv, spec.clip)
 

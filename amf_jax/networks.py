@@ -1,4 +1,5 @@
-"""Policy and critics (paper App. D): MLPs of two hidden layers of 64 with tanh.
+"""Policy and critics (paper App. D): MLPs of two hidden layers of 64 with tanh; the plain MLP
+that the dynamics ensemble and the intrinsic modules vmap; the LAPACK-free orthogonal init.
 
 Each network is a `Network(init, apply)` pair of pure functions over a flax params pytree.
 """
@@ -61,8 +62,41 @@ def default_float():
     return jax.dtypes.canonicalize_dtype(jnp.float64)
 
 
+def mlp_init(key: jax.Array, sizes: Sequence[int], w_inits: Sequence | None = None) -> tuple:
+    """A plain MLP's parameters: one {"w": [in, out], "b": [out]} dict per dense layer.
+
+    sizes = (in, *hidden, out); weights from `w_inits`, one initialiser per layer (default
+    Glorot-uniform), in JAX's default float; biases zero. A tuple of arrays, so an ensemble is
+    `vmap(mlp_init)` over keys.
+    """
+    n_layers = len(sizes) - 1
+    keys = jax.random.split(key, n_layers)
+    if w_inits is None:
+        w_inits = [jax.nn.initializers.glorot_uniform()] * n_layers
+    dtype = default_float()
+    return tuple(
+        {"w": w_init(k, (n_in, n_out), dtype), "b": jnp.zeros((n_out,))}
+        for w_init, k, n_in, n_out in zip(w_inits, keys, sizes[:-1], sizes[1:], strict=True)
+    )
+
+
+def mlp_apply(params: tuple, x: jax.Array, activation: Callable = jnp.tanh) -> jax.Array:
+    """Dense layers of :func:`mlp_init` with `activation` between them, linear output.
+
+    x [..., in] -> [..., out].
+    """
+    h = x
+    for layer in params[:-1]:
+        h = activation(h @ layer["w"] + layer["b"])
+    return h @ params[-1]["w"] + params[-1]["b"]
+
+
 class MLP(nn.Module):
-    """Dense layers with tanh between them and a linear output layer."""
+    """Dense layers with tanh between them and a linear output layer (policy and critics).
+
+    Kept beside :func:`mlp_init`: flax derives each layer's key from its name and nests the
+    params in a dict, so one key draws other numbers (and checkpoints another tree) here.
+    """
 
     hidden: Sequence[int]
     out: int

@@ -1,4 +1,4 @@
-"""Plots of finished or running runs: `python -m amf_jax.plot RUN_DIR... [--out DIR]`.
+"""Plots of runs and sweeps: `python -m amf_jax.plot RUN_DIR_OR_SWEEP... [--out DIR]`.
 
 Writes PNGs (matplotlib, Agg), each where the runs log what it needs: `learning_curves.png`
 (the undelayed return against env steps, mean ± σ over seeds, one panel per env; Fig. 2),
@@ -6,38 +6,31 @@ Writes PNGs (matplotlib, Agg), each where the runs log what it needs: `learning_
 `bonus.png` (the parts of AMF's r^j, per model j) and `behaviour.png` (return, forward
 velocity and time-limit fraction, per seed). docs/runs.md ("Plots") says what each shows.
 
-Runs are grouped by their `config.yaml` with the keys that don't change the experiment left
-out (`IGNORED`: seed, run_dir, host-loop keys), never by folder names; a run with
-`num_seeds > 1` brings all its seeds (the `seed` field of its rows). A group's label is its
-method and the keys whose values differ between the groups of that method shown. Seeds of a
-group are compared at the env steps all of them reached.
+A sweep's folder stands for its variants. Runs are grouped by their `config.yaml` with the
+keys that don't change the experiment left out (`IGNORED`: seed, run_dir, host-loop keys),
+never by folder names; a run with `num_seeds > 1` brings all its seeds, and runs that repeat a
+seed of one config are drawn apart. A group's label is its method and the keys whose values
+differ between the groups of that method shown; seeds are compared at the steps all reached.
 """
 
 import argparse
+import contextlib
 import gzip
 import json
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from amf_jax import compose, variants
 from amf_jax import config as config_lib
 
 # The host-loop keys (how a run is kept and shown) never tell experiments apart.
 IGNORED = ("seed", "num_seeds", *config_lib.HOST_KEYS, "log_every", "num_devices")
 FINAL_ROWS = 5
-
-
-def _flatten(tree: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = tuple(value) if isinstance(value, list) else value
-    return out
 
 
 METRICS = "metrics.jsonl"
@@ -66,7 +59,8 @@ def read_metrics(run_dir: str | Path) -> str:
 def load_run(run_dir: str | Path) -> tuple[dict, dict[int, list[dict]]]:
     """(flat config, {seed: rows}) of a run directory (config.yaml and its metrics)."""
     run_dir = Path(run_dir)
-    config = _flatten(yaml.safe_load((run_dir / "config.yaml").read_text()))
+    tree = compose.flatten(yaml.safe_load((run_dir / "config.yaml").read_text()))
+    config = {".".join(k): tuple(v) if isinstance(v, list) else v for k, v in tree.items()}
     seeds: dict[int, list[dict]] = {}
     for line in read_metrics(run_dir).splitlines():
         if line.strip():
@@ -75,38 +69,58 @@ def load_run(run_dir: str | Path) -> tuple[dict, dict[int, list[dict]]]:
     return config, seeds
 
 
+def expand(paths) -> list[Path]:
+    """`paths` with each sweep's folder replaced by its variants that have metrics."""
+    return [
+        d
+        for path in map(Path, paths)
+        for d in (variants.variant_dirs(path) if variants.read(path) else [path])
+        if d == path or metrics_path(d) is not None
+    ]
+
+
+def _apart(group: dict) -> list[dict]:
+    """The group, or one group per run directory where two runs hold one seed (the same
+    experiment run twice, e.g. on two platforms): a group's seeds are distinct."""
+    runs = list(dict.fromkeys(run for run, _ in group["seeds"]))
+    if len({seed for _, seed in group["seeds"]}) == len(group["seeds"]):
+        return [group]
+    print(
+        f"amf_jax.plot: {', '.join(runs)} repeat a seed of one config: drawn apart", file=sys.stderr
+    )
+    names = [Path(r).name for r in runs]
+    names = names if len(set(names)) == len(names) else runs  # labels must differ
+    parts = [{k: v for k, v in group["seeds"].items() if k[0] == run} for run in runs]
+    return [{**group, "run": n, "seeds": p} for n, p in zip(names, parts, strict=True)]
+
+
 def group_runs(run_dirs) -> list[dict]:
-    """Groups of runs with equal configs (IGNORED keys aside), in the order first seen.
+    """Groups of runs with equal configs (IGNORED keys aside), in the order first seen; runs
+    that repeat a seed of one config are groups of their own (`run`: the folder's name).
 
     Each: {"config": flat config, "seeds": {(run_dir, seed): rows}, "label": str}.
     """
     groups: dict[tuple, dict] = {}
-    for run_dir in run_dirs:
+    for run_dir in dict.fromkeys(map(str, run_dirs)):  # a folder given twice counts once
         config, seeds = load_run(run_dir)
         key = tuple(sorted((k, repr(v)) for k, v in config.items() if k not in IGNORED))
         group = groups.setdefault(key, {"config": config, "seeds": {}})
         for seed, rows in seeds.items():
-            group["seeds"][(str(run_dir), seed)] = rows
-    out = list(groups.values())
-    for g in out:  # the keys that tell apart the groups of one method and env (a ppo run's unused
-        # method.fusion, or a baseline's own beta, would only clutter the legend)
-        method = g["config"].get("method.name", "?")
-        env = g["config"].get("env.name", "?")  # panels are per env: so are the peers
-        peers = [
-            h
-            for h in out
-            if (h["config"].get("method.name", "?"), h["config"].get("env.name", "?"))
-            == (method, env)
-        ]
+            group["seeds"][(run_dir, seed)] = rows
+    out = [part for group in groups.values() for part in _apart(group)]
+    kind = lambda g: tuple(g["config"].get(k, "?") for k in ("method.name", "env.name"))  # noqa: E731
+    for g in out:  # the keys that tell apart the groups of one method and env (panels are per
+        # env; a ppo run's unused method.fusion or a baseline's own beta would clutter the legend)
+        peers = [h for h in out if kind(h) == kind(g)]
         keys = sorted({k for h in peers for k in h["config"] if k not in IGNORED})
-        varying = [
-            k
+        extra = [
+            f"{k}={_short(g['config'].get(k))}"
             for k in keys
             if k not in ("method.name", "env.name")
             and len({repr(h["config"].get(k)) for h in peers}) > 1
         ]
-        extra = ", ".join(f"{k}={_short(g['config'].get(k))}" for k in varying)
-        g["label"] = method + (f" ({extra})" if extra else "")
+        extra = ", ".join([*extra, g["run"]] if "run" in g else extra)
+        g["label"] = kind(g)[0] + (f" ({extra})" if extra else "")
     return out
 
 
@@ -157,16 +171,11 @@ def final_return(group: dict, rows: int = FINAL_ROWS) -> np.ndarray:
     return np.asarray(out, dtype=float)
 
 
-class _quiet:
-    def __enter__(self):
-        import warnings
-
-        self._ctx = warnings.catch_warnings()
-        self._ctx.__enter__()
+@contextlib.contextmanager
+def _quiet():
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-
-    def __exit__(self, *exc):
-        self._ctx.__exit__(*exc)
+        yield
 
 
 def _by_env(groups: list[dict]) -> dict[str, list[dict]]:
@@ -349,7 +358,7 @@ def plot(run_dirs, out_dir: str | Path) -> list[Path]:
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    groups = group_runs(run_dirs)
+    groups = group_runs(expand(run_dirs))
     learns_alpha = [g for g in groups if _learns_alpha(g["config"])]
     paths = [
         _band_plot(
@@ -371,10 +380,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m amf_jax.plot", description=__doc__.split("\n")[0]
     )
-    parser.add_argument("runs", nargs="+", help="run directories (config.yaml + metrics.jsonl)")
-    parser.add_argument("--out", help="folder for the PNGs (default: the first run directory)")
+    parser.add_argument(
+        "runs", nargs="+", help="run directories (config.yaml + metrics.jsonl) or sweep folders"
+    )
+    parser.add_argument("--out", help="folder for the PNGs (default: the first one given)")
     args = parser.parse_args(argv)
-    missing = [r for r in args.runs if metrics_path(r) is None]
+    missing = [str(r) for r in expand(args.runs) if metrics_path(r) is None]
+    missing += [r for r in args.runs if not expand([r])]  # a sweep with no variant run yet
     if missing:
         print(f"amf_jax.plot: no metrics.jsonl(.gz) in {', '.join(missing)}", file=sys.stderr)
         return 2

@@ -45,6 +45,20 @@ def gae(
     return adv
 
 
+def batched_gae(
+    r_t: jax.Array,
+    v_t: jax.Array,
+    v_tp1: jax.Array,
+    termination_t: jax.Array,
+    truncation_t: jax.Array,
+    gamma: float,
+    lam: float,
+) -> jax.Array:
+    """:func:`gae` of E streams side by side, time-major: vmapped over axis 1. [T, E] -> [T, E]."""
+    gae_e = jax.vmap(gae, in_axes=(1, 1, 1, 1, 1, None, None), out_axes=1)
+    return gae_e(r_t, v_t, v_tp1, termination_t, truncation_t, gamma, lam)
+
+
 def standardize(x: jax.Array, eps: float = 1e-8) -> jax.Array:
     return (x - jnp.mean(x)) / (jnp.std(x) + eps)
 

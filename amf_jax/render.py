@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from amf_jax import checkpoint, envs, networks, running_stats
+from amf_jax import checkpoint, envs, networks, running_stats, train_state
 from amf_jax import config as config_lib
 from amf_jax import trainer as trainer_lib
 
@@ -68,7 +68,7 @@ def _player(cfg: config_lib.TrainConfig):
         if cfg.num_seeds == 1
         else jax.random.split(jax.random.PRNGKey(0), cfg.num_seeds)
     )
-    env = trainer_lib.make_env(cfg.env)
+    env = train_state.make_env(cfg.env)
     policy = networks.make_policy(env.observation_size, env.action_size, cfg.ppo.hidden)
 
     def episode(params, stats, rng):

@@ -1,6 +1,7 @@
 """A run directory's files outside the checkpoints: run_info.json, metrics.jsonl's truncation
 on resume, what a directory holds (so a fresh start never replaces a run by accident) and the
-lock that keeps a second process out of a directory in use."""
+lock that keeps a second process out of a directory in use. Files are replaced atomically
+(`write_atomic`), so a full disk or a kill never leaves one half-written."""
 
 import contextlib
 import dataclasses
@@ -53,6 +54,35 @@ def _package_version() -> str:
         return amf_jax.__version__
 
 
+def write_atomic(path: Path, text: str) -> None:
+    """Replace `path` by `text` all at once: written to `path.tmp` and synced, then renamed
+    over it (and the directory synced), so a fault or a kill meanwhile leaves the old file
+    whole. An OSError names `path`; the partial `.tmp` is removed."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise OSError(err.errno, err.strerror, str(path)) from err
+    sync_dir(path.parent)
+
+
+def sync_dir(path: Path) -> None:
+    """fsync a directory, so the renames and new files in it survive a crash (where the file
+    system allows opening a directory)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 def write_run_info(run_dir: Path, resumed_at: int | None) -> None:
     """`run_info.json`: package version, git commit, devices; one entry per start of the run."""
     path = run_dir / "run_info.json"
@@ -72,7 +102,7 @@ def write_run_info(run_dir: Path, resumed_at: int | None) -> None:
             "xla_flags": os.environ.get("XLA_FLAGS", ""),  # amf_jax.CPU_XLA_FLAG among them
         }
     )
-    path.write_text(json.dumps(info, indent=1) + "\n")
+    write_atomic(path, json.dumps(info, indent=1) + "\n")
 
 
 def write_config(cfg: config_lib.TrainConfig) -> None:
@@ -80,7 +110,7 @@ def write_config(cfg: config_lib.TrainConfig) -> None:
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     fresh = config_lib.to_dict(dataclasses.replace(cfg, resume=""))
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(fresh, sort_keys=False))
+    write_atomic(run_dir / "config.yaml", yaml.safe_dump(fresh, sort_keys=False))
 
 
 def start_fresh(cfg: config_lib.TrainConfig) -> None:
@@ -106,9 +136,7 @@ def truncate_metrics(path: Path, iteration: int) -> int:
     if not path.exists():
         return 0
     kept = [line for line in path.read_text().splitlines() if row_iteration(line) <= iteration]
-    tmp = path.with_suffix(".jsonl.tmp")
-    tmp.write_text("".join(line + "\n" for line in kept))
-    os.replace(tmp, path)
+    write_atomic(path, "".join(line + "\n" for line in kept))
     return len(kept)
 
 
@@ -180,4 +208,7 @@ def lock(run_dir: Path):
     try:
         yield
     finally:
-        path.unlink(missing_ok=True)
+        # A directory turned read-only keeps the lock, which the next start takes over: the
+        # error that stopped the run is the one to tell.
+        with contextlib.suppress(OSError):
+            path.unlink(missing_ok=True)

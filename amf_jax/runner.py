@@ -233,16 +233,27 @@ class Sinks:
         self._board = log_lib.TensorBoardWriter(str(run_dir / "tb"), seeds, purge)
 
     def write(self, rows: list[dict]) -> None:
-        for row in rows:
-            self._writer.write(row)
-            self._board.write(row)
+        """The rows into metrics.jsonl and TensorBoard, synced to disk when this returns."""
+        # One sink after the other: a failed flush leaves nothing pending for `close` to retry.
+        for sink in (self._writer, self._board):
+            for row in rows:
+                sink.write(row)
+            sink.flush()
+
+    @staticmethod
+    def nonfinite(host, iteration: int, saved: int) -> str | None:
+        """The NaN/Inf leaf of the host state that keeps it from being saved, or None."""
+        bad = checkpoint.first_nonfinite(host)
+        return (
+            None if bad is None else f"{bad} in the state by iteration {iteration} (after {saved})"
+        )
 
     def save(self, host, iteration: int, saved: int) -> str | None:
         """Checkpoint the host state; a NaN/Inf leaf is named (`saved`: the last good
         checkpoint's iteration), not saved."""
-        bad = checkpoint.first_nonfinite(host)
+        bad = self.nonfinite(host, iteration, saved)
         if bad is not None:
-            return f"{bad} in the state by iteration {iteration} (after {saved})"
+            return bad
         env_steps = int(np.max(host.env_steps))
         checkpoint.save(
             self.checkpoints, iteration, host, {"iteration": iteration, "env_steps": env_steps}
@@ -327,14 +338,20 @@ def run(cfg, program: Program, state, done: int, sinks: list[Sinks], hooks: Hook
             means = [None] * len(sinks)
             for v in list(alive):
                 rows = _rows(program.metrics_of(metrics, v), n, seeds, extra)
+                part = program.state_of(host, v) if save else None
                 bad = first_nonfinite_row(rows)
                 if bad is None and save:
-                    bad = sinks[v].save(program.state_of(host, v), done, saved)
+                    bad = sinks[v].nonfinite(part, done, saved)
                 if bad is not None:
                     alive.remove(v)
                     hooks.on_nonfinite(v, rows, bad, saved)
                     continue
+                # The rows are on disk before the checkpoint that counts them, so a fault or a
+                # kill in between leaves rows past the newest checkpoint (a resume drops them),
+                # never a checkpoint whose rows are missing.
                 sinks[v].write(rows)
+                if save:
+                    sinks[v].save(part, done, saved)
                 means[v] = seed_mean(rows) if rows else None
                 last[v] = rows[-1] if rows else last[v]
             if save:

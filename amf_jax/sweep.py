@@ -7,17 +7,17 @@ other key and the groups env, method and preset are **programs**, run one after 
 with all the variants. `seed` and the host-loop keys cannot be swept; a bad sweep raises
 ConfigError naming the key before anything is written.
 
-`RUN_DIR/<i>/` is variant i's run directory, as a run of `num_seeds=S` writes it (so plot,
-render and `resume=RUN_DIR/<i>` work on it), and `RUN_DIR/sweep.json` lists the programs and
-variants with their overrides and status. `resume=RUN_DIR` continues every unfinished program.
-A variant whose metrics or state turn NaN/Inf stops being logged and checkpointed, the others
-go on, and the sweep exits with code 3 at the end.
+`RUN_DIR/<overrides>/` (`variants.py`: `env.beta=0.02`) is a variant's run directory, as a
+run of `num_seeds=S` writes it (plot, render and `resume=` work on it); `RUN_DIR/sweep.json`
+lists the programs and variants (directories, overrides, status). `resume=RUN_DIR` continues
+every unfinished program. A variant whose metrics or state turn NaN/Inf stops being logged and
+checkpointed, the others go on; the sweep ends with one line per variant (exit code 3 if one
+turned NaN/Inf).
 """
 
 import dataclasses
 import datetime
 import itertools
-import json
 import signal
 import sys
 import time
@@ -30,16 +30,15 @@ import numpy as np
 
 from amf_jax import checkpoint, compose, lanes, parallel, progress, rundir, runner
 from amf_jax import config as config_lib
+from amf_jax import variants as variants_lib
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
 substitute = lanes.substitute  # a config with swept keys replaced, as a variant's trainer sees it
-SWEEP_FILE = rundir.SWEEP_FILE
 
-# Floats that only enter the computation as numbers (traced through optax schedules, the
-# losses, the trust region and the initialisers): one program for all their variants.
-# tests/test_sweep.py traces an iteration with every one of them swept. Others floats are
-# read as Python numbers somewhere (`method.h`: float() in intrinsic/icm.py; `method.meta_clip`:
-# 0 switches the clip off) and expand into separate programs.
+# Floats that only enter the computation as numbers (optax schedules, losses, trust region,
+# initialisers; tests/test_sweep.py traces them all swept): one program for all their variants.
+# Other floats are read as Python numbers (`method.h`: float() in intrinsic/icm.py;
+# `method.meta_clip`: 0 switches the clip off) and expand into separate programs.
 SWEEPABLE = (
     "env.beta",
     "env.alpha_lr",
@@ -72,7 +71,7 @@ def wants(argv: list[str]) -> bool:
     if any(a in MULTIRUN_FLAGS for a in argv):
         return True
     resume = [a.partition("=")[2] for a in argv if a.startswith("resume=")]
-    return bool(resume and resume[-1] and (Path(resume[-1]) / SWEEP_FILE).exists())
+    return bool(resume and resume[-1] and (Path(resume[-1]) / variants_lib.SWEEP_FILE).exists())
 
 
 def split_values(value: str) -> list[str]:
@@ -171,23 +170,25 @@ def plan(argv: list[str]) -> Plan:
     stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
     run_dir = Path(given[-1] if given else f"runs/sweep_{stamp}")
     swept = list(grid.variants)
+    progs, values = _grid(grid.programs), _grid(grid.variants)
+    names = variants_lib.dir_names([{**prog, **var} for prog in progs for var in values])
     programs, variants, configs = [], [], []
-    for p, prog in enumerate(_grid(grid.programs)):
+    for p, prog in enumerate(progs):
         members = []
-        for var in _grid(grid.variants):
+        for var in values:
             i = len(variants)
             overrides = {**prog, **var}
             items = [
                 *fixed,
                 *(f"{k}={v}" for k, v in overrides.items()),
-                f"run_dir={run_dir / str(i)}",
+                f"run_dir={run_dir / names[i]}",
             ]
             cfg = compose.load_config(items)
             members.append(cfg)
             variants.append(
                 {
                     "index": i,
-                    "dir": str(i),
+                    "dir": names[i],
                     "program": p,
                     "overrides": overrides,
                     "values": {k: lanes.value(cfg, k.lstrip("+")) for k in swept},
@@ -209,9 +210,7 @@ def write_sweep(run_dir: Path, argv: list[str], plan_: Plan) -> None:
         "programs": plan_.programs,
         "variants": plan_.variants,
     }
-    tmp = run_dir / (SWEEP_FILE + ".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    tmp.replace(run_dir / SWEEP_FILE)
+    variants_lib.write(run_dir, record)
 
 
 def _resume_plan(argv: list[str]) -> tuple[Plan, list[str]]:
@@ -225,7 +224,7 @@ def _resume_plan(argv: list[str]) -> tuple[Plan, list[str]]:
             bad[0], "a sweep resumes with its own configs: only host-loop keys beside resume="
         )
     run_dir = Path(pairs["resume"])
-    record = json.loads((run_dir / SWEEP_FILE).read_text())
+    record = variants_lib.read(run_dir)
     host = [a for a in items if not a.startswith("resume=")]
     configs = []
     for var in record["variants"]:  # each config.yaml was written when the sweep started
@@ -285,9 +284,12 @@ def _run_sweep(plan_, first_argv, verbose, stop_after, resuming) -> int:
             write_sweep(run_dir, first_argv, plan_)
         if any("non-finite" in v["status"] for v in members):
             rc = 3
+    if verbose:
+        seeds = list(plan_.configs[0].seed + np.arange(plan_.configs[0].num_seeds))
+        print("\n".join(variants_lib.summary(run_dir, plan_.variants, seeds)), flush=True)
     failed = [v for v in plan_.variants if "non-finite" in v["status"]]
     for v in failed:
-        print(f"amf_jax.train: stopped: variant {v['index']}: {v['status']}", file=sys.stderr)
+        print(f"amf_jax.train: stopped: variant {v['dir']}: {v['status']}", file=sys.stderr)
     return rc
 
 
@@ -371,7 +373,7 @@ def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_aft
     def dropped(v: int, rows, bad: str, saved: int) -> None:
         where = f"iteration {saved}" if saved else "none"
         members[v]["status"] = f"non-finite {bad}; last good checkpoint: {where}"
-        show.note(f"variant {members[v]['index']}: {members[v]['status']}")
+        show.note(f"variant {members[v]['dir']}: {members[v]['status']}")
 
     seeds = base.seed + np.arange(num_s)
     sinks = []
@@ -392,6 +394,7 @@ def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_aft
     if out.signum is not None:
         raise runner.Interrupted(
             out.signum,
-            f"{signal.Signals(out.signum).name}: checkpoints at iteration {out.saved} in "
-            f"{plan_.run_dir}/<i>; continue with python -m amf_jax.train resume={plan_.run_dir}",
+            f"{signal.Signals(out.signum).name}: checkpoints at iteration {out.saved} in the "
+            f"variants of {plan_.run_dir}; continue with python -m amf_jax.train "
+            f"resume={plan_.run_dir}",
         )

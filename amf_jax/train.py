@@ -11,6 +11,7 @@ From Python: `amf_jax.train(cfg)` (this module is callable) or `amf_jax.train.tr
 with `cfg = amf_jax.train.load_config(["env=hopper", "preset=smoke"])`.
 """
 
+import contextlib
 import os
 import re
 import signal
@@ -24,7 +25,18 @@ import jax
 import numpy as np
 import yaml
 
-from amf_jax import checkpoint, compose, errors, parallel, progress, rundir, runner, sweep
+from amf_jax import (
+    checkpoint,
+    compose,
+    errors,
+    faults,
+    interrupt,
+    parallel,
+    progress,
+    rundir,
+    runner,
+    sweep,
+)
 from amf_jax import config as config_lib
 from amf_jax import trainer as trainer_lib
 
@@ -63,20 +75,40 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True, after_chunk=None) -
     cfg = compose.check_resume(cfg)
     if not cfg.resume:
         rundir.check_fresh(Path(cfg.run_dir), cfg.overwrite)
+    existed = Path(cfg.run_dir).exists()
     run_dir = _prepare_run_dir(cfg)
     with rundir.lock(run_dir):
-        return _train(cfg, run_dir, verbose, after_chunk)
+        return _train(cfg, run_dir, verbose, after_chunk, existed)
+
+
+def _unstart(run_dir: Path, existed: bool) -> None:
+    """Undo a start stopped while compiling: its lock, and the directory if it made it (a
+    start writes nothing else before its programs are built)."""
+    (run_dir / rundir.LOCK).unlink(missing_ok=True)
+    if not existed:
+        with contextlib.suppress(OSError):  # not empty: something else wrote there, keep it
+            run_dir.rmdir()
+
+
+def _stopped_line(run_dir: Path, resumed: int | None):
+    if resumed is None:
+        return lambda name: (
+            f"amf_jax.train: {name} while compiling: stopped before the first iteration; "
+            f"nothing written to {run_dir}"
+        )
+    return lambda name: (
+        f"amf_jax.train: {name} while compiling: stopped; {run_dir} is as it was (iteration "
+        f"{resumed}): resume={run_dir} continues it"
+    )
 
 
 def _whole(tree, v: int):
     return tree  # a run's one variant: the program's outputs as they are
 
 
-def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool, after_chunk) -> dict:
+def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool, after_chunk, existed):
     trainer = trainer_lib.make_trainer(cfg)
     resume_step = checkpoint.latest_step(run_dir) if cfg.resume else None
-    if resume_step is None:  # a fresh run: nothing of an earlier run in this folder survives
-        rundir.start_fresh(cfg)
     total = trainer.total_iterations
     chunk = min(cfg.log_every, total)
     seeds = cfg.seed + np.arange(cfg.num_seeds)
@@ -90,9 +122,7 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool, after_chun
         if done >= total:  # said before anything is compiled
             print(f"amf_jax.train: {run_dir} is complete (iteration {done}); nothing to run")
             return {}
-        rundir.truncate_metrics(run_dir / "metrics.jsonl", done)
     resumed = None if resume_step is None else done
-    rundir.write_run_info(run_dir, resumed)
     show = progress.make(
         cfg.progress if verbose else "off",
         cfg.num_iterations * cfg.batch_size,
@@ -102,22 +132,30 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool, after_chun
         cfg.num_seeds,
     )
     sinks = None
+    undo = lambda: (show.close(), _unstart(run_dir, existed))  # noqa: E731
     try:
-        show.note(
-            f"compiling: {cfg.env.name} {cfg.method.name}, {total} iterations "
-            f"({cfg.warmup_batches} warm-up) of {cfg.batch_size} env steps x {cfg.num_seeds} "
-            f"seed(s), {chunk} per chunk -> {run_dir}"
-        )
-        t0 = time.perf_counter()
-        if resumed is None:
-            host = jax.device_get(jax.jit(init)(keys))
-        # Data parallel: environments split over num_devices devices, the rest replicated.
-        env_axis = 0 if cfg.num_seeds == 1 else 1
-        state = parallel.place(jax.device_put(host), cfg.num_devices, env_axis)
-        del host
-        program = runner.make_chunk_program(trainer, chunk)
-        step = runner.compile_chunks(program, state, cfg.num_devices, env_axis, chunk)
-        compile_s = time.perf_counter() - t0
+        with interrupt.exit_on_signal(_stopped_line(run_dir, resumed), undo):
+            show.note(
+                f"compiling: {cfg.env.name} {cfg.method.name}, {total} iterations "
+                f"({cfg.warmup_batches} warm-up) of {cfg.batch_size} env steps x "
+                f"{cfg.num_seeds} seed(s), {chunk} per chunk -> {run_dir}"
+            )
+            t0 = time.perf_counter()
+            if resumed is None:
+                host = jax.device_get(jax.jit(init)(keys))
+            # Data parallel: environments split over num_devices devices, the rest replicated.
+            env_axis = 0 if cfg.num_seeds == 1 else 1
+            state = parallel.place(jax.device_put(host), cfg.num_devices, env_axis)
+            del host
+            program = runner.make_chunk_program(trainer, chunk)
+            step = runner.compile_chunks(program, state, cfg.num_devices, env_axis, chunk)
+            compile_s = time.perf_counter() - t0
+        # Written once the programs are built, so a stop while compiling changes nothing.
+        if resumed is None:  # a fresh run: nothing of an earlier run in this folder survives
+            rundir.start_fresh(cfg)
+        else:
+            rundir.truncate_metrics(run_dir / "metrics.jsonl", done)
+        rundir.write_run_info(run_dir, resumed)
         show.note(
             f"compiled in {compile_s:.1f}s"
             + (f" (resumed at iteration {done})" if resumed is not None else "")
@@ -270,18 +308,20 @@ def _options(argv: list[str]) -> tuple[dict, list[str]]:
     return options, rest
 
 
-def _exit_code(run, oom_advice=None) -> int:
-    """`run()`'s exit code, or the one line and exit code of what it raised."""
+def _exit_code(run, oom_advice=None, run_dir=None) -> int:
+    """`run()`'s exit code, or the one line and exit code of what it raised. A fault's details
+    go to a log file in `run_dir` that the line names (`errors.with_log`)."""
     try:
         return run()
     except config_lib.ConfigError as err:
         print(f"amf_jax.train: bad config: {err}", file=sys.stderr)
         return 2
     except checkpoint.CheckpointError as err:
-        print(f"amf_jax.train: {err}", file=sys.stderr)
+        print(errors.with_log(f"amf_jax.train: {err}", err, run_dir), file=sys.stderr)
         return 2
     except OSError as err:
-        print(f"amf_jax.train: {errors.os_error(err)}", file=sys.stderr)
+        line = f"amf_jax.train: {errors.os_error(err)}"
+        print(errors.with_log(line, err, run_dir), file=sys.stderr)
         return 2
     except runner.NonFiniteError as err:
         print(f"amf_jax.train: stopped: {err}", file=sys.stderr)
@@ -289,10 +329,19 @@ def _exit_code(run, oom_advice=None) -> int:
     except runner.Interrupted as err:
         print(f"amf_jax.train: {err}", file=sys.stderr)
         return 128 + err.signum
+    except KeyboardInterrupt:  # a second SIGINT: at once (after a save under way, if any)
+        where = f"resume={run_dir}" if run_dir else "resume=RUN_DIR"
+        print(
+            f"amf_jax.train: SIGINT twice: stopped at once; {where} continues from the last "
+            "complete checkpoint",
+            file=sys.stderr,
+        )
+        return 128 + signal.SIGINT
     except Exception as err:
         if not errors.is_oom(err):
             raise
-        print(errors.resource_line(err, oom_advice or errors.oom_fix()), file=sys.stderr)
+        line = errors.resource_line(err, oom_advice or errors.oom_fix())
+        print(errors.with_log(line, err, run_dir), file=sys.stderr)
         return 2
 
 
@@ -321,7 +370,7 @@ def main(argv: list[str] | None = None, after_chunk=None) -> int:
         train(cfg) if after_chunk is None else train(cfg, after_chunk=after_chunk)
         return 0
 
-    return _exit_code(run)
+    return _exit_code(run, run_dir=cfg.run_dir)
 
 
 class _CallableModule(types.ModuleType):
@@ -336,4 +385,10 @@ sys.modules[__name__].__class__ = _CallableModule
 if __name__ == "__main__":
     os.environ.setdefault("XLA_FLAGS", "")
     poison = os.environ.get(POISON_ENV)
-    sys.exit(main(after_chunk=poison_after(int(poison)) if poison else None))
+    code = main(after_chunk=poison_after(int(poison)) if poison else None)
+    # The run has said how it ended: a Ctrl-C from now on (the second of two) and, after a
+    # fault, what the libraries print while the interpreter exits add nothing.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if code:
+        faults.mute_stderr()
+    sys.exit(code)

@@ -1,4 +1,4 @@
-"""Compile time and steady-state run time of one jitted `dynamics.update` (the model phase).
+"""Compile time and steady-state run time of one jitted `model_update.update` (the model phase).
 
 Defaults are the paper's sizes (App. D): K = 2 models, each with its own batch of L' = 2048,
 N' = 4 epochs of minibatches of 64 (128 steps per model), Hopper-sized input I = 11 + 3 and
@@ -27,7 +27,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from amf_jax import dynamics
+from amf_jax import dynamics, model_update
 
 
 def _parse() -> argparse.Namespace:
@@ -81,7 +81,7 @@ def _bench(cfg: dynamics.DynamicsConfig, args: argparse.Namespace) -> dict:
         return params, q, x, y, key_update, em
 
     def fn(params, q, x, y, key, em):
-        return dynamics.update(params, q, x, y, key, cfg, em_batch=em)
+        return model_update.update(params, q, x, y, key, cfg, em_batch=em)
 
     if args.seeds > 1:
         fn = jax.vmap(fn)
@@ -150,7 +150,7 @@ def main() -> None:
             f"cpu median {1e3 * r['run_cpu_median_s']:.1f} ms)"
         )
     report = {
-        "benchmark": "dynamics.update (one model phase)",
+        "benchmark": "model_update.update (one model phase)",
         "jax_version": jax.__version__,
         "platform": device.platform,
         "device": device.device_kind,

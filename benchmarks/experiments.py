@@ -171,11 +171,11 @@ EXPERIMENTS["hopper_amf_cpu"] = EXPERIMENTS["hopper_amf"]
 
 # β grids (issue 19), one sweep per method and env: every β of BETA_GRID as a variant beside the
 # seeds in one program (`python -m amf_jax.train -m env.beta=...`), each variant its own run
-# directory `OUT/<sweep>/<i>/`. Selection protocol (App. D tuned β per method and env): the
-# grid runs on seeds 100-104 only; the β with the highest mean over those seeds of the final
-# return (each seed's last mean of 100 episodes) is chosen (`select_variant`), and the chosen β
-# alone is then run and reported on seeds 0-9 (the CHOSEN experiments), so no reported seed
-# took part in the choice.
+# directory `OUT/<sweep>/<variant>/` (named in its sweep.json). Selection protocol (App. D
+# tuned β per method and env): the grid runs on seeds 100-104 only; the β with the highest
+# mean over those seeds of the final return (each seed's last mean of 100 episodes) is chosen
+# (`select_variant`), and the chosen β alone is then run and reported on seeds 0-9 (the CHOSEN
+# experiments), so no reported seed took part in the choice.
 BETA_GRID = (0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 SELECTION_SEEDS = ("seed=100", "num_seeds=5")
 
@@ -499,7 +499,7 @@ IMPORTED = ("config.yaml", "wall.json", "run_info.json", "metrics.jsonl")
 METRICS_GZ = "metrics.jsonl.gz"  # amf_jax.plot.METRICS_GZ (not imported: jax takes seconds)
 
 
-SWEEP_FILE = "sweep.json"  # amf_jax.sweep.SWEEP_FILE (not imported: jax takes seconds)
+SWEEP_FILE = "sweep.json"  # amf_jax.variants.SWEEP_FILE
 
 
 def _thin(text: str, every: int) -> str:

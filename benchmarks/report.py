@@ -16,7 +16,7 @@ Text outside the markers is left alone.
 
 β grids (issue 19): the section `beta_<env>` between `<!-- table:beta_<env> -->` and
 `<!-- /table -->` gets, for each β sweep of that env (`experiments.SWEEPS`,
-`runs/<sweep>/<i>/`), one row per variant (its β, seeds, final return mean ± σ), the selected
+`runs/<sweep>/<variant>/`), one row per variant (its β, seeds, final return mean ± σ), the selected
 variant in bold, headed by the selection protocol (`SELECTION_PROTOCOL`); the chosen β's runs
 on seeds 0-9 (`experiments.CHOSEN`) follow in a table of their own, as the other sections'.
 

@@ -304,7 +304,7 @@ def test_a_fresh_sweep_into_a_sweep_or_a_run_refuses(tmp_path, capsys, where):
         (top / "sweep.json").write_text('{"variants": [{"dir": "0"}, {"dir": "1"}]}')
         held, path = "a sweep of 2 variants", top
     else:  # a variant's directory that holds a run of its own
-        path = _a_run(top, 5).rename(top / "1")
+        path = _a_run(top, 5).rename(top / "env.beta=0.2")
         held = "a run at iteration 5"
     argv = ["-m", "env.beta=0.1,0.2", "env=toy", "preset=smoke", f"run_dir={top}"]
     rc, _, err = _main(capsys, *argv)
@@ -317,7 +317,7 @@ def test_a_fresh_sweep_into_a_sweep_or_a_run_refuses(tmp_path, capsys, where):
 def test_a_directory_without_rows_or_checkpoints_holds_no_run(tmp_path):
     from amf_jax import rundir
 
-    (tmp_path / "config.yaml").write_text("seed: 0\n")  # a start stopped while compiling
+    (tmp_path / "config.yaml").write_text("seed: 0\n")  # older starts stopped while compiling
     (tmp_path / "run_info.json").write_text("{}")
     assert rundir.holds(tmp_path) is None and rundir.holds(tmp_path / "absent") is None
     rundir.check_fresh(tmp_path, overwrite=False)

@@ -9,19 +9,19 @@ import pytest
 from jax.flatten_util import ravel_pytree
 from scipy import integrate, stats
 
-from amf_jax import dynamics
+from amf_jax import dynamics, model_update, trust_region
 
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
 
 I_SIZE, O_SIZE = 3, 2
 CFG = dynamics.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
 STEP_CFG = dataclasses.replace(CFG, schedule="step")
-update_jit = jax.jit(dynamics.update, static_argnames="cfg")
-step_jit = jax.jit(dynamics.trust_region_step, static_argnames="cfg")
-context_jit = jax.jit(dynamics.step_context)
+update_jit = jax.jit(model_update.update, static_argnames="cfg")
+step_jit = jax.jit(trust_region.trust_region_step, static_argnames="cfg")
+context_jit = jax.jit(model_update.step_context)
 init_jit = jax.jit(dynamics.init, static_argnums=(1, 2, 3))
 log_probs_jit = jax.jit(dynamics.log_probs)
-mean_kl_jit = jax.jit(dynamics.mean_kl)
+mean_kl_jit = jax.jit(trust_region.mean_kl)
 
 
 def _synthetic(key, k, n, noise=0.1):
@@ -161,9 +161,9 @@ def test_conjugate_gradient_solves_spd_system():
     a = rng.normal(size=(6, 6))
     a = a @ a.T + 0.5 * np.eye(6)
     b = rng.normal(size=6)
-    got = dynamics._conjugate_gradient(lambda v: jnp.array(a) @ v, jnp.array(b), 12)
+    got = trust_region._conjugate_gradient(lambda v: jnp.array(a) @ v, jnp.array(b), 12)
     np.testing.assert_allclose(got, np.linalg.solve(a, b), rtol=1e-3, atol=1e-4)
-    zero = dynamics._conjugate_gradient(lambda v: jnp.array(a) @ v, jnp.zeros(6), 5)
+    zero = trust_region._conjugate_gradient(lambda v: jnp.array(a) @ v, jnp.zeros(6), 5)
     np.testing.assert_array_equal(zero, 0.0)  # no 0/0 on a zero right-hand side
 
 
@@ -181,7 +181,7 @@ def test_trust_region_step_respects_kl_and_improves():
     args = (x[0], y[0], ctx.log_q[0], ctx.log_others[0])
     new, info = step_jit(one, *args, cfg=CFG)
     obj = lambda p: dynamics.member_objective(p, *args, CFG.c_reg)
-    kl = dynamics._member_mean_kl(new, one, x[0])
+    kl = trust_region._member_mean_kl(new, one, x[0])
     assert bool(info.accepted)
     assert 0.0 < kl <= CFG.accept_ratio * CFG.kappa
     np.testing.assert_allclose(info.kl, kl, rtol=1e-5)
@@ -193,9 +193,9 @@ def test_closed_form_fisher_equals_autodiff_hessian_vector_product():
     params, x, _, _ = _one_model_problem(CFG)
     one = dynamics.member(params, 0)._replace(log_std=jnp.array([0.3, -0.4]))
     flat, unravel = ravel_pytree(one)
-    kl = lambda f: dynamics._member_mean_kl(unravel(f), one, x[0])
+    kl = lambda f: trust_region._member_mean_kl(unravel(f), one, x[0])
     _, hvp = jax.linearize(jax.grad(kl), flat)
-    fvp = dynamics._kl_fisher(one, x[0], unravel)
+    fvp = trust_region._kl_fisher(one, x[0], unravel)
     for seed in range(3):
         v = jax.random.normal(jax.random.PRNGKey(seed), flat.shape)
         np.testing.assert_allclose(fvp(v), hvp(v), rtol=1e-4, atol=1e-5)
@@ -212,7 +212,7 @@ def test_trust_region_step_is_the_natural_gradient_step():
 
     @jax.jit
     def dense(f):
-        kl = lambda ff: dynamics._member_mean_kl(unravel(ff), one, x[0])
+        kl = lambda ff: trust_region._member_mean_kl(unravel(ff), one, x[0])
         obj = lambda ff: dynamics.member_objective(unravel(ff), *args, cfg.c_reg)
         return jax.hessian(kl)(f), jax.grad(obj)(f)
 
@@ -330,7 +330,7 @@ def test_jit_vmap_over_seeds_matches_single_runs_and_does_not_retrace():
     q = jnp.array([[0.5, 0.5], [0.7, 0.3]])
     update_keys = jax.random.split(keys[2], 2)
     batched = jax.jit(
-        jax.vmap(dynamics.update, in_axes=(0, 0, 0, 0, 0, None, 0)), static_argnums=5
+        jax.vmap(model_update.update, in_axes=(0, 0, 0, 0, 0, None, 0)), static_argnums=5
     )(params, q, x, y, update_keys, CFG, em)
     size = update_jit._cache_size()
     for s in range(2):
@@ -371,7 +371,7 @@ def test_update_rejects_wrong_batch_shape():
     params = init_jit(jax.random.PRNGKey(0), I_SIZE, O_SIZE, CFG)
     x, y = _synthetic(jax.random.PRNGKey(1), 2, 64)
     with pytest.raises(ValueError, match="128"):
-        dynamics.update(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(2), CFG)
+        model_update.update(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(2), CFG)
 
 
 def _numpy_log_probs(params, k, x, y):
@@ -395,7 +395,7 @@ def test_phase_schedule_matches_a_plain_loop():
     key = jax.random.PRNGKey(52)
     new, q_new, _ = update_jit(params, jnp.asarray(q0), x, y, key, cfg=cfg, em_batch=em)
 
-    idx = np.asarray(dynamics._minibatch_indices(key, cfg))  # [S, K, M], the update's shuffles
+    idx = np.asarray(model_update._minibatch_indices(key, cfg))  # [S, K, M], the update's shuffles
     for i in range(2):
         j = 1 - i
         model = dynamics.member(params, i)
@@ -410,7 +410,7 @@ def test_phase_schedule_matches_a_plain_loop():
         )
 
     em_cfg = dataclasses.replace(cfg, num_models=1)
-    em_idx = np.asarray(dynamics._minibatch_indices(jax.random.fold_in(key, 1), em_cfg))[:, 0]
+    em_idx = np.asarray(model_update._minibatch_indices(jax.random.fold_in(key, 1), em_cfg))[:, 0]
     log_p = np.stack([_numpy_log_probs(params, k, em[0], em[1]) for k in range(2)])
     q = q0.copy()
     for b in em_idx:
@@ -442,4 +442,4 @@ def test_phase_schedule_needs_an_em_batch():
     params = init_jit(jax.random.PRNGKey(0), I_SIZE, O_SIZE, CFG)
     x, y = _synthetic(jax.random.PRNGKey(1), 2, CFG.batch_size)
     with pytest.raises(ValueError, match="em_batch"):
-        dynamics.update(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(2), CFG)
+        model_update.update(params, jnp.array([0.5, 0.5]), x, y, jax.random.PRNGKey(2), CFG)

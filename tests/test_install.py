@@ -29,7 +29,7 @@ XDIST_GROUP = "hopper_smoke"  # conftest: on one worker with test_render (one co
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile (its subprocesses too)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def installed(tmp_path_factory):
     """(site folder with the installed wheel, wheel path, an env that imports from it)."""
     tmp = tmp_path_factory.mktemp("install")
@@ -94,18 +94,19 @@ def test_installed_copy_reads_its_own_configs(installed):
     assert "name: walker2d" in proc.stdout and "name: ppo" in proc.stdout
 
 
-@pytest.mark.slow
-def test_installed_copy_trains(installed):
+@pytest.fixture(scope="session")
+def installed_run(installed):
+    """The Hopper smoke run trained by the installed copy (HOPPER_SMOKE): (run dir, process).
+    tests/test_render.py renders it."""
     run = installed[3] / "run"
-    proc = _run(
-        installed,
-        "-m",
-        "amf_jax.train",
-        *HOPPER_SMOKE,
-        f"run_dir={run}",
-        "progress=lines",
-        timeout=1500,
-    )
+    proc = _run(installed, "-m", "amf_jax.train", *HOPPER_SMOKE, f"run_dir={run}",
+                "progress=lines", timeout=1500)  # fmt: skip
+    return run, proc
+
+
+@pytest.mark.slow
+def test_installed_copy_trains(installed_run):
+    run, proc = installed_run
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [2, 3] and rows[-1]["env_steps"] == 256

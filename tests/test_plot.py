@@ -200,3 +200,56 @@ def test_bonus_and_behaviour_plots_from_list_metrics(tmp_path):
     assert "bonus.png" not in {
         p.name for p in plot.plot([_run(tmp_path / "old", "amf", 2, [0])], tmp_path / "q")
     }
+
+
+def _sweep(path, dirs, run=(True, True, False)):
+    """A sweep's folder: sweep.json naming `dirs`, β 0.1, 0.2, ... (the last not run)."""
+    variants = []
+    path.mkdir()
+    for i, (name, ran) in enumerate(zip(dirs, run, strict=True)):
+        if ran:
+            _run(path / name, "amf", 2, [0, 1], offset=10.0 * i, beta=0.1 * (i + 1))
+        status = "finished" if ran else "pending"
+        variants.append({"index": i, "dir": name, "status": status})
+    (path / "sweep.json").write_text(json.dumps({"variants": variants}))
+    return path
+
+
+@pytest.mark.parametrize("dirs", [("method.beta=0.1", "method.beta=0.2", "method.beta=0.3"), "012"])
+def test_a_sweep_folder_plots_each_variant_that_ran(tmp_path, capsys, dirs):
+    """Variant directories named by overrides, or numbered as older sweeps have them."""
+    sweep = _sweep(tmp_path / "sweep", list(dirs))
+    assert plot.expand([sweep]) == [sweep / dirs[0], sweep / dirs[1]]
+    groups = plot.group_runs(plot.expand([sweep]))
+    assert [(g["label"], len(g["seeds"])) for g in groups] == [
+        ("amf (method.beta=0.1)", 2),
+        ("amf (method.beta=0.2)", 2),
+    ]
+    assert plot.main([str(sweep)]) == 0
+    assert (sweep / "learning_curves.png").is_file()
+    assert str(sweep / "learning_curves.png") in capsys.readouterr().out.split()
+
+
+def test_a_sweep_with_no_variant_run_is_an_error(tmp_path, capsys):
+    sweep = _sweep(tmp_path / "sweep", ["a=1", "a=2", "a=3"], run=(False, False, False))
+    assert plot.main([str(sweep)]) == 2
+    assert capsys.readouterr().err.strip() == f"amf_jax.plot: no metrics.jsonl(.gz) in {sweep}"
+
+
+def test_runs_that_repeat_a_seed_are_drawn_apart_and_a_folder_counts_once(tmp_path, capsys):
+    """A sweep variant on seeds 0-2 and a run of seed 0 of the same config: not one group of
+    "[4 seeds]" with seed 0 twice, but one curve each, told apart by folder."""
+    variant = _run(tmp_path / "beta" / "method.beta=0.02", "amf", 2, [0, 1, 2])
+    single = _run(tmp_path / "hopper_amf_s0", "amf", 2, [0], offset=50.0)
+    groups = plot.group_runs([variant, single, variant])
+    assert [(g["label"], sorted(s for _, s in g["seeds"])) for g in groups] == [
+        ("amf (method.beta=0.02)", [0, 1, 2]),
+        ("amf (hopper_amf_s0)", [0]),
+    ]
+    err = capsys.readouterr().err.strip()
+    assert err == f"amf_jax.plot: {variant}, {single} repeat a seed of one config: drawn apart"
+    _, mean, _, n = plot.curve(groups[1], "episode_return")
+    assert n == 1  # 50 + 10 i + seed 0 (none at i = 1), alone
+    np.testing.assert_array_equal(mean, [np.nan, 70.0, 80.0, 90.0])
+    # Distinct seeds of one config stay one group (the fixture's k3_a and k2_b: seeds 0-2).
+    assert [len(g["seeds"]) for g in plot.group_runs([variant, variant])] == [3]

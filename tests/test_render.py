@@ -18,10 +18,10 @@ import test_install
 from amf_jax import render
 
 pytestmark = [pytest.mark.slow, pytest.mark.compile_bound]  # as test_install: one program
-# The Hopper run of tests/test_install.py (same program: one of the two compiles it); the
-# viewer needs real physics, not a trained policy.
-ARGS = test_install.HOPPER_SMOKE
+# The Hopper run that tests/test_install.py trains with the installed copy (a session
+# fixture, imported here); the viewer needs real physics, not a trained policy.
 XDIST_GROUP = test_install.XDIST_GROUP
+installed, installed_run = test_install.installed, test_install.installed_run
 HOPPER_BODIES = ("torso", "thigh", "leg", "foot")
 
 
@@ -39,21 +39,13 @@ def _chromium() -> str | None:
 
 
 @pytest.fixture(scope="module")
-def rendered(tmp_path_factory):
+def rendered(tmp_path_factory, installed_run):
     assets = os.environ.get(render.ASSETS_ENV)
     if not assets or not os.path.isdir(os.path.join(assets, "node_modules", "three")):
         pytest.skip(f"${render.ASSETS_ENV} does not hold the npm packages three, lil-gui, pako")
-    tmp = tmp_path_factory.mktemp("render")
-    run_dir = tmp / "run"
-    train = subprocess.run(
-        [sys.executable, "-m", "amf_jax.train", *ARGS, f"run_dir={run_dir}", "progress=off"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env=_env(),
-    )
+    run_dir, train = installed_run
     assert train.returncode == 0, train.stderr[-3000:]
-    page = tmp / "rollout.html"
+    page = tmp_path_factory.mktemp("render") / "rollout.html"
     proc = subprocess.run(
         [sys.executable, "-m", "amf_jax.render", str(run_dir), "--out", str(page)],
         capture_output=True,

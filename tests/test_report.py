@@ -809,7 +809,7 @@ def _sens_part(src: Path, beta: float, last, status="finished") -> Path:
     plan.variants[0]["status"] = status
     _sens_sweep(src / "made", "amf", {beta: last})
     part.mkdir(parents=True)
-    (src / "made" / "sens_hopper_amf" / "0").rename(part / "0")
+    (src / "made" / "sens_hopper_amf" / "0").rename(part / plan.variants[0]["dir"])
     sweep.write_sweep(part, argv, plan)
     (part / "wall.json").write_text(json.dumps({"wall_s": 100 * beta}))
     return part

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
-from amf_jax import checkpoint, sweep
+from amf_jax import checkpoint, sweep, variants
 from amf_jax import config as config_lib
 from amf_jax import lanes as lanes_lib
 from amf_jax import train as train_lib
@@ -24,6 +24,7 @@ from amf_jax import trainer as trainer_lib
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
 
 LRS = ("0.0003", "0.003")
+DIRS = tuple(f"ppo.policy_lr={lr}" for lr in LRS)  # the variants' directories
 SWEEP = [
     "-m",
     f"ppo.policy_lr={','.join(LRS)}",
@@ -78,7 +79,35 @@ def test_plan_numbers_variants_over_programs_then_values(tmp_path):
     assert [p["variants"] for p in plan.programs] == [[0, 1], [2, 3]]
     assert [c.env.beta for c in plan.configs] == [0.1, 0.2, 0.1, 0.2]
     assert [c.method.name for c in plan.configs] == ["ppo", "ppo", "surprise", "surprise"]
-    assert [c.run_dir for c in plan.configs] == [str(tmp_path / str(i)) for i in range(4)]
+    dirs = [f"method={m}+env.beta={b}" for m in ("ppo", "surprise") for b in ("0.1", "0.2")]
+    assert [v["dir"] for v in plan.variants] == dirs
+    assert [c.run_dir for c in plan.configs] == [str(tmp_path / d) for d in dirs]
+
+
+def test_variant_dirs_are_named_by_their_overrides_safe_and_unique():
+    names = variants.dir_names(
+        [
+            {"env.beta": "0.02"},
+            {"method": "amf", "+method.center": "-1e-3"},  # `+key`: an addition
+            {"ppo.hidden": "[64,64]"},
+            {"ppo.hidden": "[32, 32]"},
+            {"x": "[1]"},  # both x=1 once made safe: told apart by their index
+            {"x": "(1)"},
+            {"run": "a/b'c"},
+            {"k": "9" * 130},
+        ]
+    )
+    assert names == [
+        "env.beta=0.02",
+        "method=amf+method.center=-1e-3",
+        "ppo.hidden=64_64",
+        "ppo.hidden=32_32",
+        "x=1_4",
+        "x=1_5",
+        "run=a_b_c",
+        "k=" + "9" * 118 + "_7",
+    ]
+    assert variants.dir_names([{}]) == ["0"]  # a sweep without axes: its one variant
 
 
 def test_substitute_replaces_nested_fields_only():
@@ -141,28 +170,30 @@ def test_sweep_writes_a_run_dir_per_variant_and_sweep_json(swept):
     record = json.loads((swept / "sweep.json").read_text())
     assert [v["status"] for v in record["variants"]] == ["finished", "finished"]
     assert [v["values"]["ppo.policy_lr"] for v in record["variants"]] == [3e-4, 3e-3]
-    for i, lr in enumerate(LRS):
-        cfg = yaml.safe_load((swept / str(i) / "config.yaml").read_text())
-        assert cfg["ppo"]["policy_lr"] == float(lr) and cfg["run_dir"] == str(swept / str(i))
+    assert [v["dir"] for v in record["variants"]] == list(DIRS)
+    for name, lr in zip(DIRS, LRS, strict=True):
+        cfg = yaml.safe_load((swept / name / "config.yaml").read_text())
+        assert cfg["ppo"]["policy_lr"] == float(lr) and cfg["run_dir"] == str(swept / name)
         assert cfg["num_seeds"] == 2
-        rows = _rows(swept / str(i))
+        rows = _rows(swept / name)
         # Per chunk seed by seed, as a num_seeds run writes them.
         assert [(r["iteration"], r["seed"]) for r in rows] == [
             (it, s) for chunk in ((3, 4), (5, 6)) for s in (0, 1) for it in chunk
         ]
         assert rows[-1]["env_steps"] == 512
-        assert (swept / str(i) / "tb" / "seed_1").is_dir()
-        assert sorted(int(p.name) for p in (swept / str(i) / "checkpoints").iterdir())[-1] == 6
+        assert (swept / name / "tb" / "seed_1").is_dir()
+        assert sorted(int(p.name) for p in (swept / name / "checkpoints").iterdir())[-1] == 6
     # A variant's directory is a num_seeds=2 run's: its config and checkpoint are what
-    # `resume=RUN_DIR/1` composes and restores (the state of that variant alone, [S, ...]).
-    cfg = train_lib.load_config([f"resume={swept / '1'}"])
+    # `resume=RUN_DIR/ppo.policy_lr=0.003` composes and restores (that variant's state alone,
+    # [S, ...]); the `=` in the path reaches Hydra quoted.
+    cfg = train_lib.load_config([f"resume={swept / DIRS[1]}"])
     assert cfg.ppo.policy_lr == float(LRS[1]) and cfg.num_seeds == 2
     trainer = trainer_lib.make_trainer(cfg)
     like = jax.eval_shape(jax.vmap(trainer.init), jax.vmap(jax.random.PRNGKey)(np.arange(2)))
-    host, record = checkpoint.load(swept / "1", like)
+    host, record = checkpoint.load(swept / DIRS[1], like)
     assert record["iteration"] == 6 and host.iteration.tolist() == [6, 6]
     # The variants are different runs: the policy lr reached the program.
-    kl = [np.array([r["ppo/approx_kl"] for r in _rows(swept / str(i))]) for i in (0, 1)]
+    kl = [np.array([r["ppo/approx_kl"] for r in _rows(swept / name)]) for name in DIRS]
     assert np.all(kl[1] > 3 * kl[0])
 
 
@@ -174,31 +205,46 @@ def test_variant_1_seed_1_is_the_single_run_of_its_values(swept, tmp_path):
     cfg = dataclasses.replace(cfg, run_dir=str(tmp_path / "single"))
     train_lib.train(cfg, verbose=False)
     single = _rows(tmp_path / "single")
-    lane = [r for r in _rows(swept / "1") if r["seed"] == 1]
+    lane = [r for r in _rows(swept / DIRS[1]) if r["seed"] == 1]
     assert [r["iteration"] for r in lane] == [r["iteration"] for r in single]
     for key, (rtol, atol) in CLOSE.items():
         got = np.array([r[key] for r in lane], dtype=float)
         want = np.array([r[key] for r in single], dtype=float)
         np.testing.assert_allclose(got, want, rtol=rtol, atol=atol, err_msg=key)
-        other = np.array([r[key] for r in _rows(swept / "0") if r["seed"] == 1], dtype=float)
+        other = np.array([r[key] for r in _rows(swept / DIRS[0]) if r["seed"] == 1], dtype=float)
         if key != "episode_return":  # the policy lr changes the losses at once
             assert not np.allclose(other, want, rtol=rtol, atol=atol), key
 
 
 @pytest.mark.slow
-def test_resume_of_the_whole_sweep_equals_the_uninterrupted_one(swept, tmp_path):
+def test_resume_of_the_whole_sweep_equals_the_uninterrupted_one(swept, tmp_path, capsys):
     run_dir = tmp_path / "stopped"
     args = [*SWEEP, *SMALL, f"run_dir={run_dir}"]
     assert sweep.run(args, verbose=False, stop_after=4) == 128 + 15
     record = json.loads((run_dir / "sweep.json").read_text())
     assert [v["status"] for v in record["variants"]] == ["stopped at iteration 4"] * 2
-    assert max(r["iteration"] for r in _rows(run_dir / "0")) == 4
+    assert max(r["iteration"] for r in _rows(run_dir / DIRS[0])) == 4
+    # The layout of older sweeps, variant directories 0/ and 1/: sweep.json names them.
+    for i, var in enumerate(record["variants"]):
+        (run_dir / var["dir"]).rename(run_dir / str(i))
+        var["dir"] = str(i)
+    (run_dir / "sweep.json").write_text(json.dumps(record))
     # `python -m amf_jax.train resume=RUN_DIR`: the whole sweep, no -m needed.
     assert train_lib.main([f"resume={run_dir}", "progress=off"]) == 0
     record = json.loads((run_dir / "sweep.json").read_text())
     assert [v["status"] for v in record["variants"]] == ["finished"] * 2
-    for i in (0, 1):
-        assert _no_wall(_rows(run_dir / str(i))) == _no_wall(_rows(swept / str(i)))
+    for i, name in enumerate(DIRS):
+        assert _no_wall(_rows(run_dir / str(i))) == _no_wall(_rows(swept / name))
+    # The closing lines: each variant's seeds and final return (mean ± sample σ over seeds).
+    out = capsys.readouterr().out.splitlines()
+    assert out[-3] == (
+        f"amf_jax.train: sweep {run_dir} ended, 2 variant(s); plot them with "
+        f"`python -m amf_jax.plot {run_dir}`"
+    )
+    for line, i in zip(out[-2:], (0, 1), strict=True):
+        last = [r["episode_return"] for r in _rows(swept / DIRS[i]) if r["iteration"] == 6]
+        mean, sd = np.mean(last), np.std(last, ddof=1)
+        assert line == f"  {i}  seeds 0-1  final return {mean:.1f} ± {sd:.1f}", line
 
 
 def _benchmarks():
@@ -283,11 +329,12 @@ def test_a_diverging_variant_stops_alone_and_the_sweep_exits_3(swept, tmp_path, 
     run_dir = tmp_path / "nan"
     args = ["-m", "ppo.policy_lr=0.0003,1e30", *SWEEP[2:], *SMALL, f"run_dir={run_dir}"]
     assert sweep.run(args, verbose=False) == 3
-    assert "variant 1: non-finite" in capsys.readouterr().err
+    assert "variant ppo.policy_lr=1e30: non-finite" in capsys.readouterr().err
     status = [v["status"] for v in json.loads((run_dir / "sweep.json").read_text())["variants"]]
     assert status[0] == "finished" and status[1].startswith("non-finite")
-    assert _no_wall(_rows(run_dir / "0")) == _no_wall(_rows(swept / "0"))
-    assert not (run_dir / "1" / "metrics.jsonl").read_text()  # nothing past the divergence
+    assert _no_wall(_rows(run_dir / DIRS[0])) == _no_wall(_rows(swept / DIRS[0]))
+    # nothing past the divergence
+    assert not (run_dir / "ppo.policy_lr=1e30" / "metrics.jsonl").read_text()
 
 
 def test_a_run_dir_that_is_a_file_is_one_line_and_exit_2(tmp_path, capsys):

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from amf_jax import dynamics
+from amf_jax import dynamics, model_update, trust_region
 
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
 
 CFG = dynamics.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
-step_jit = jax.jit(dynamics.trust_region_step, static_argnames="cfg")
+step_jit = jax.jit(trust_region.trust_region_step, static_argnames="cfg")
 
 
 def _problem(cfg, seed=0, n=32):
@@ -22,7 +22,7 @@ def _problem(cfg, seed=0, n=32):
     w = jax.random.normal(jax.random.PRNGKey(42), (3, 2))
     x = jax.random.normal(jax.random.PRNGKey(seed + 1), (cfg.num_models, n, 3))
     y = jnp.sin(x @ w) + 0.1 * jax.random.normal(jax.random.PRNGKey(seed + 2), x.shape[:2] + (2,))
-    ctx = dynamics.step_context(params, jnp.full((cfg.num_models,), 1.0 / cfg.num_models), x, y)
+    ctx = model_update.step_context(params, jnp.full((cfg.num_models,), 1.0 / cfg.num_models), x, y)
     one = dynamics.member(params, 0)
     return one, (x[0], y[0], ctx.log_q[0], ctx.log_others[0])
 
@@ -43,7 +43,7 @@ def test_sequential_and_parallel_line_search_take_the_same_candidate(accept_rati
         # The taken candidate is acceptable and the one before it (twice the step) is not.
         flat0, unravel = ravel_pytree(one)
         step = ravel_pytree(new_s)[0] - flat0
-        kl = lambda f: dynamics._member_mean_kl(unravel(f), one, args[0])
+        kl = lambda f: trust_region._member_mean_kl(unravel(f), one, args[0])
         assert kl(flat0 + step) <= cfg.accept_ratio * cfg.kappa < kl(flat0 + 2 * step)
 
 
@@ -53,7 +53,7 @@ def test_fisher_every_is_the_natural_gradient_step_of_the_subsample_fisher():
     one, args = _problem(cfg, seed=10)
     flat, unravel = ravel_pytree(one)
     x_sub = args[0][::3]
-    kl = lambda f: dynamics._member_mean_kl(unravel(f), one, x_sub)
+    kl = lambda f: trust_region._member_mean_kl(unravel(f), one, x_sub)
     obj = lambda f: dynamics.member_objective(unravel(f), *args, cfg.c_reg)
     fisher = np.asarray(jax.hessian(kl)(flat), np.float64) + cfg.cg_damping * np.eye(flat.size)
     s = np.linalg.solve(fisher, np.asarray(jax.grad(obj)(flat), np.float64))
@@ -69,6 +69,6 @@ def test_fisher_every_is_the_natural_gradient_step_of_the_subsample_fisher():
 def test_bad_speed_options_raise():
     one, args = _problem(CFG)
     with pytest.raises(ValueError, match="line_search"):
-        dynamics.trust_region_step(one, *args, dataclasses.replace(CFG, line_search="fast"))
+        trust_region.trust_region_step(one, *args, dataclasses.replace(CFG, line_search="fast"))
     with pytest.raises(ValueError, match="fisher_every"):
-        dynamics.trust_region_step(one, *args, dataclasses.replace(CFG, fisher_every=0))
+        trust_region.trust_region_step(one, *args, dataclasses.replace(CFG, fisher_every=0))

@@ -20,8 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from amf_jax import dynamics, fusion, networks, replay, running_stats
-from amf_jax.intrinsic import common
+from amf_jax import arrays, dynamics, fusion, model_update, networks, replay, running_stats
 
 
 class AMFState(NamedTuple):
@@ -56,8 +55,7 @@ def model_io(obs, action, next_obs, stats: running_stats.RunningStats, target: s
 
 def traj_io(traj, stats: running_stats.RunningStats, target: str):
     """model_io of a rollout, flattened: x [T·E, O + A], y [T·E, O]."""
-    lead = traj.reward.shape
-    f = lambda a: common.flatten(a, lead)  # noqa: E731
+    f = lambda a: arrays.merge_leading(a, traj.reward.ndim)  # noqa: E731
     return model_io(f(traj.raw_obs), f(traj.env_action), f(traj.raw_next_obs), stats, target)
 
 
@@ -101,7 +99,7 @@ def kld_ensemble(cfg, obs_size: int, action_size: int, k: int) -> KLDEnsemble:
             # the models' batches are those of schedule="step".
             fresh = replay.sample(replay_state, jax.random.fold_in(key_sample, k), mcfg.batch_size)
             em_batch = model_io(fresh.obs, fresh.action, fresh.next_obs, obs_stats, target)
-        models, q, metrics = dynamics.update(
+        models, q, metrics = model_update.update(
             state.models, state.q, x, y, key_fit, mcfg, em_batch=em_batch
         )
         return state._replace(models=models, prev_models=state.models, q=q), metrics

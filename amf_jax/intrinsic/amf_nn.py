@@ -14,8 +14,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from amf_jax import dynamics
-from amf_jax.intrinsic import amf, common
+from amf_jax import dynamics, networks
+from amf_jax.intrinsic import amf
 
 ACTIVATIONS = {"tanh": jnp.tanh, "linear": lambda x: x}
 
@@ -33,7 +33,7 @@ class AMFNNState(NamedTuple):
 def fusion_net(net: Any, r: jax.Array, activation: str) -> jax.Array:
     """f_ξ over the leading K axis. r [K, ...] -> [...]."""
     x = jnp.moveaxis(r, 0, -1)
-    return common.mlp_apply(net, x, ACTIVATIONS[activation])[..., 0]
+    return networks.mlp_apply(net, x, ACTIVATIONS[activation])[..., 0]
 
 
 def make(cfg, obs_size: int, action_size: int) -> dict:
@@ -45,7 +45,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
     def init(key):
         key_models, key_net = jax.random.split(key)
         models, q = ensemble.init(key_models)
-        return AMFNNState(models, models, q, common.mlp_init(key_net, (k, hidden, 1)))
+        return AMFNNState(models, models, q, networks.mlp_init(key_net, (k, hidden, 1)))
 
     def metrics(state, inputs):
         return {

@@ -1,20 +1,17 @@
-"""Pieces the intrinsic methods share: batch flattening, the newest replay window, plain MLPs
-and an Adam fit over shuffled minibatches (one `lax.scan`), all written for one network and
-batched with `vmap` at the call site."""
+"""Pieces the intrinsic methods share: the newest replay window, an Adam fit over shuffled
+minibatches (one `lax.scan`) written for one network and batched with `vmap` at the call site,
+and the contract's fields of a one-bonus method. Their MLP is `networks.mlp_init`/`mlp_apply`."""
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from amf_jax import replay
+from amf_jax import networks, ppo, replay
 
-
-def flatten(x: jax.Array, lead: tuple[int, ...]) -> jax.Array:
-    """[*lead, ...] -> [prod(lead), ...]."""
-    return x.reshape((-1,) + x.shape[len(lead) :])
+mlp_apply = networks.mlp_apply  # re-exported: the method tests call common.mlp_apply
 
 
 def newest(state: replay.ReplayState, n: int) -> replay.Transitions:
@@ -26,24 +23,6 @@ def newest(state: replay.ReplayState, n: int) -> replay.Transitions:
     capacity = state.obs.shape[0]
     idx = (state.insert - n + jnp.arange(n)) % capacity
     return replay.Transitions(state.obs[idx], state.action[idx], state.next_obs[idx])
-
-
-def mlp_init(key: jax.Array, sizes: Sequence[int]) -> tuple:
-    """Glorot-uniform weights, zero biases; sizes = (in, *hidden, out)."""
-    keys = jax.random.split(key, len(sizes) - 1)
-    glorot = jax.nn.initializers.glorot_uniform()
-    return tuple(
-        {"w": glorot(k, (n_in, n_out)), "b": jnp.zeros((n_out,))}
-        for k, n_in, n_out in zip(keys, sizes[:-1], sizes[1:], strict=True)
-    )
-
-
-def mlp_apply(params: tuple, x: jax.Array, activation: Callable = jnp.tanh) -> jax.Array:
-    """Dense layers with `activation` between them, linear output. x [..., in] -> [..., out]."""
-    h = x
-    for layer in params[:-1]:
-        h = activation(h @ layer["w"] + layer["b"])
-    return h @ params[-1]["w"] + params[-1]["b"]
 
 
 def fit(
@@ -69,10 +48,7 @@ def fit(
       (params, opt_state, mean minibatch loss over the phase).
     """
     n = jax.tree.leaves(data)[0].shape[0]
-    if n % minibatch_size:
-        raise ValueError(f"{n} samples do not split into minibatches of {minibatch_size}")
-    perms = jax.vmap(lambda k: jax.random.permutation(k, n))(jax.random.split(key, epochs))
-    idx = perms.reshape(epochs * (n // minibatch_size), minibatch_size)
+    idx = ppo.minibatch_indices(key, n, minibatch_size, epochs)
 
     def step(carry, i):
         p, s = carry

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from amf_jax import networks
 from amf_jax.intrinsic import common
 
 
@@ -32,12 +33,12 @@ def make(cfg, in_size: int, out_size: int, k: int) -> Ensemble:
     tx = optax.adam(mcfg.adam_lr)
 
     def init(key):
-        params = jax.vmap(lambda kk: common.mlp_init(kk, sizes))(jax.random.split(key, k))
+        params = jax.vmap(lambda kk: networks.mlp_init(kk, sizes))(jax.random.split(key, k))
         return params, jax.vmap(tx.init)(params)
 
     def loss(p, mb):
         x, y = mb
-        return jnp.mean(squared_error(common.mlp_apply(p, x), y))
+        return jnp.mean(squared_error(networks.mlp_apply(p, x), y))
 
     def fit(params, opt_state, x, y, key):
         one = lambda p, s, xi, yi, kk: common.fit(  # noqa: E731
@@ -47,6 +48,6 @@ def make(cfg, in_size: int, out_size: int, k: int) -> Ensemble:
         return params, opt_state, jnp.mean(losses)
 
     def predict(params, x):
-        return jax.vmap(common.mlp_apply, in_axes=(0, None))(params, x)
+        return jax.vmap(networks.mlp_apply, in_axes=(0, None))(params, x)
 
     return Ensemble(init, fit, predict)

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from amf_jax import networks, running_stats
+from amf_jax import arrays, networks, running_stats
 from amf_jax.intrinsic import common
 
 
@@ -98,7 +98,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
 
     def reward_input(state, traj, obs_stats):
         lead = traj.reward.shape
-        s = running_stats.normalize(obs_stats, common.flatten(traj.raw_next_obs, lead))
+        s = running_stats.normalize(obs_stats, arrays.merge_leading(traj.raw_next_obs, len(lead)))
         n = counts_with_batch(state, s)
         bonus = 1.0 / jnp.sqrt(n.astype(networks.default_float()))
         return jax.lax.stop_gradient(bonus.reshape((1,) + lead))

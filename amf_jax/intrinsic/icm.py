@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from amf_jax import running_stats
+from amf_jax import networks, running_stats
 from amf_jax.intrinsic import common
 
 
@@ -49,10 +49,10 @@ class ICMBatch(NamedTuple):
 def init_params(key: jax.Array, obs_size: int, action_size: int, hidden, features: int) -> dict:
     k_enc, k_fwd, k_inv, k_marg = jax.random.split(key, 4)
     return {
-        "encoder": common.mlp_init(k_enc, (obs_size, *hidden, features)),
-        "forward": common.mlp_init(k_fwd, (features + action_size, *hidden, features)),
-        "inverse": common.mlp_init(k_inv, (2 * features, *hidden, action_size)),
-        "marginal": common.mlp_init(k_marg, (features, *hidden, features)),
+        "encoder": networks.mlp_init(k_enc, (obs_size, *hidden, features)),
+        "forward": networks.mlp_init(k_fwd, (features + action_size, *hidden, features)),
+        "inverse": networks.mlp_init(k_inv, (2 * features, *hidden, action_size)),
+        "marginal": networks.mlp_init(k_marg, (features, *hidden, features)),
     }
 
 
@@ -62,11 +62,11 @@ def errors(params: dict, s: jax.Array, a: jax.Array, s_next: jax.Array) -> dict:
     forward: e_f = ½‖f(φ(s), a) − φ(s')‖²; marginal: e_m = ½‖m(φ(s)) − sg φ(s')‖²;
     inverse: ½‖g(φ(s), φ(s')) − a‖².
     """
-    phi = common.mlp_apply(params["encoder"], s)
-    phi_next = common.mlp_apply(params["encoder"], s_next)
-    pred = common.mlp_apply(params["forward"], jnp.concatenate([phi, a], axis=-1))
-    marg = common.mlp_apply(params["marginal"], jax.lax.stop_gradient(phi))
-    a_hat = common.mlp_apply(params["inverse"], jnp.concatenate([phi, phi_next], axis=-1))
+    phi = networks.mlp_apply(params["encoder"], s)
+    phi_next = networks.mlp_apply(params["encoder"], s_next)
+    pred = networks.mlp_apply(params["forward"], jnp.concatenate([phi, a], axis=-1))
+    marg = networks.mlp_apply(params["marginal"], jax.lax.stop_gradient(phi))
+    a_hat = networks.mlp_apply(params["inverse"], jnp.concatenate([phi, phi_next], axis=-1))
     half_sq = lambda d: 0.5 * jnp.sum(d**2, axis=-1)  # noqa: E731
     return {
         "forward": half_sq(pred - phi_next),

@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from amf_jax.intrinsic import common
+from amf_jax import networks
 
 
 class ModuleState(NamedTuple):
@@ -37,7 +37,7 @@ class ModuleInput(NamedTuple):
 def intrinsic_reward(eta: Any, inputs: ModuleInput) -> jax.Array:
     """r_η(s, a) = tanh(MLP_η([s; a])) ∈ [−1, 1]. -> [T, E]."""
     x = jnp.concatenate([inputs.obs, inputs.action], axis=-1)
-    return jnp.tanh(common.mlp_apply(eta, x)[..., 0])
+    return jnp.tanh(networks.mlp_apply(eta, x)[..., 0])
 
 
 def make(cfg, obs_size: int, action_size: int) -> dict:
@@ -49,7 +49,7 @@ def make(cfg, obs_size: int, action_size: int) -> dict:
         return {"module/eta_norm": norm}
 
     return dict(
-        init=lambda key: ModuleState(common.mlp_init(key, sizes)),
+        init=lambda key: ModuleState(networks.mlp_init(key, sizes)),
         update=lambda state, replay_state, obs_stats, key: (state, {}),
         reward_input=lambda state, traj, obs_stats: ModuleInput(traj.obs, traj.env_action),
         fuse=intrinsic_reward,
