@@ -1,14 +1,9 @@
 """The command line, `python -m amf_jax.train env=ant method=amf preset=smoke`, and `train(cfg)`.
 
 Argv becomes options and overrides here, `compose.load_config` makes them a `TrainConfig`,
-and `train(cfg)` runs it on the host loop (`runner.py`); a `-m` command line or `resume=` of a
-sweep's folder goes to `sweep.run`. A bad value, an unusable run directory or an unreadable
-checkpoint gets one line on stderr naming the problem, and exit code 2; a NaN/Inf exit code 3;
-a signal 128 + its number. `--help` lists the groups and the main keys; `--cfg job` prints the
-composed config; `--config-dir DIR` reads the YAML configs from DIR.
-
-From Python: `amf_jax.train(cfg)` (this module is callable) or `amf_jax.train.train(cfg)`
-with `cfg = amf_jax.train.load_config(["env=hopper", "preset=smoke"])`.
+and `train(cfg)` runs it on the host loop (`runner.py`); `-m` or `resume=` of a sweep goes to
+`sweep.run`. Exit codes and the one-line errors: docs/cli.md. From Python: `amf_jax.train(cfg)`
+(this module is callable), `cfg = amf_jax.train.load_config(["env=hopper", "preset=smoke"])`.
 """
 
 import contextlib
@@ -308,6 +303,9 @@ def _options(argv: list[str]) -> tuple[dict, list[str]]:
     return options, rest
 
 
+_AS_COMMAND = False  # True when run as `python -m amf_jax.train`
+
+
 def _exit_code(run, oom_advice=None, run_dir=None) -> int:
     """`run()`'s exit code, or the one line and exit code of what it raised. A fault's details
     go to a log file in `run_dir` that the line names (`errors.with_log`)."""
@@ -327,7 +325,10 @@ def _exit_code(run, oom_advice=None, run_dir=None) -> int:
         print(f"amf_jax.train: stopped: {err}", file=sys.stderr)
         return 3
     except runner.Interrupted as err:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # the line is said whole
         print(f"amf_jax.train: {err}", file=sys.stderr)
+        if not _AS_COMMAND:  # a caller in-process gets its handler back; a command ends here
+            signal.signal(signal.SIGINT, previous)
         return 128 + err.signum
     except KeyboardInterrupt:  # a second SIGINT: at once (after a save under way, if any)
         where = f"resume={run_dir}" if run_dir else "resume=RUN_DIR"
@@ -385,7 +386,11 @@ sys.modules[__name__].__class__ = _CallableModule
 if __name__ == "__main__":
     os.environ.setdefault("XLA_FLAGS", "")
     poison = os.environ.get(POISON_ENV)
-    code = main(after_chunk=poison_after(int(poison)) if poison else None)
+    _AS_COMMAND = True
+    try:
+        code = main(after_chunk=poison_after(int(poison)) if poison else None)
+    except KeyboardInterrupt:  # a second Ctrl-C after the run said how it ended
+        code = 128 + signal.SIGINT
     # The run has said how it ended: a Ctrl-C from now on (the second of two) and, after a
     # fault, what the libraries print while the interpreter exits add nothing.
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -271,8 +271,11 @@ def test_sigint_twice_during_a_save_lets_the_save_finish(
 
     def save(self, step, *args, **kwargs):
         if step == 8:  # two Ctrl-Cs in quick succession, as the save begins
-            os.kill(os.getpid(), signal.SIGINT)
-            os.kill(os.getpid(), signal.SIGINT)
+            # Each handled before the next is sent (a sleep runs the handler): two signals
+            # sent back to back may reach Python's handler as one.
+            for _ in range(2):
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
         return real(self, step, *args, **kwargs)
 
     monkeypatch.setattr(ocp.CheckpointManager, "save", save)
