@@ -271,11 +271,11 @@ def test_sigint_twice_during_a_save_lets_the_save_finish(
 
     def save(self, step, *args, **kwargs):
         if step == 8:  # two Ctrl-Cs in quick succession, as the save begins
-            # Each handled before the next is sent (a sleep runs the handler): two signals
-            # sent back to back may reach Python's handler as one.
+            # Python's handler called as the interpreter calls it on each delivery: real
+            # signals sent back to back may reach it as one, and late where the tests do not
+            # run on the main thread (xdist); the real process's case is the next test.
             for _ in range(2):
-                os.kill(os.getpid(), signal.SIGINT)
-                time.sleep(0.05)
+                signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
         return real(self, step, *args, **kwargs)
 
     monkeypatch.setattr(ocp.CheckpointManager, "save", save)
