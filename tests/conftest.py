@@ -76,12 +76,13 @@ def _compile_bound_module(request):
 # long ones first lets both workers finish at about the same time.
 LONGEST_FIRST = (
     "test_runs",
-    "hopper_warmup",
+    "test_methods",
     "hopper_smoke",
     "test_envs",
     "test_examples",
     "test_x64",
     "tiny_amf",
+    "test_amf_bonus",
     "test_meta",
     "test_dynamics",
     "test_center",
@@ -103,36 +104,11 @@ def pytest_collection_modifyitems(items):
     """Under `--dist loadgroup` (pyproject.toml) each test file runs on one xdist worker; the
     tests that share `tiny_amf_run` (test_trainer, test_parallel) run on one worker, and so do
     the files that name the same `XDIST_GROUP` (test_install, test_render: one compiled
-    program; test_methods, test_amf_bonus: one Hopper warm-up). The groups of LONGEST_FIRST
-    are collected first, in its order."""
+    program). The groups of LONGEST_FIRST are collected first, in its order."""
     rank = {group: i for i, group in enumerate(LONGEST_FIRST)}
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_group(item)))
     items.sort(key=lambda item: rank.get(_group(item), len(rank)))
-
-
-# Real Hopper warm-up data, shared by test_methods (each method's phases on it) and
-# test_amf_bonus (the mixing weights q on it): one physics compile for both files.
-HOPPER_WARMUP = ["env=hopper", "method=amf", "preset=smoke", "num_envs=16", "unroll_length=128"]
-
-
-@pytest.fixture(scope="session")
-def hopper_warmup():
-    """AMF's smoke trainer on Hopper with 16 envs x 128 steps: (the state from init, the state
-    after two rollouts with the running observation statistics updated after each, the second
-    rollout's trajectory). Compiled without XLA's optimisations (it runs 4096 steps)."""
-    from amf_jax import running_stats, train
-    from amf_jax import trainer as trainer_lib
-
-    trainer = trainer_lib.make_trainer(train.load_config(HOPPER_WARMUP))
-    with fast_compile():
-        first = state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-        rollout = jax.jit(trainer.phases.rollout)
-        for key in jax.random.split(jax.random.PRNGKey(1), 2):
-            state, traj = rollout(state, key)
-            raw = traj.raw_obs.reshape(-1, traj.raw_obs.shape[-1])
-            state = state._replace(obs_stats=running_stats.update(state.obs_stats, raw))
-    return first, state, traj
 
 
 def _tiny_amf_config(overrides=()):

@@ -4,7 +4,6 @@ under the two model schedules (slow: real MJX physics)."""
 
 import dataclasses
 
-import conftest
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,7 +15,6 @@ from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 from amf_jax.intrinsic import amf
 
-XDIST_GROUP = "hopper_warmup"  # conftest: on one worker with test_methods (one compile)
 OBS, A, T, E = 3, 2, 6, 4
 
 
@@ -73,20 +71,32 @@ def test_decomposition_sums_to_rj_and_matches_scipy():
 
 
 @pytest.mark.slow
-def test_q_stays_interior_on_hopper_warmup_data_with_the_phase_schedule(unoptimised, hopper_warmup):
-    """Two warm-up rollouts of real Hopper (16 envs x 128 steps, conftest.hopper_warmup), then
-    two model phases at the paper's model sizes (2048 samples, 4 epochs of 64) from the same
-    buffer. With the authors' schedule q stays interior; with the first version's (EM at every
-    step) it collapses to one-hot in the first phase, as it did in the committed runs. The
-    model phases compile without XLA's optimisations."""
+def test_q_stays_interior_on_hopper_warmup_data_with_the_phase_schedule(unoptimised):
+    """Two warm-up rollouts of real Hopper (16 envs x 128 steps), then two model phases at
+    the paper's model sizes (2048 samples, 4 epochs of 64) from the same buffer. With the
+    authors' schedule q stays interior; with the first version's (EM at every step) it
+    collapses to one-hot in the first phase, as it did in the committed runs. Init and the
+    model phases compile without XLA's optimisations, the rollout (4096 steps) with them."""
     over = [
-        *conftest.HOPPER_WARMUP,
+        "env=hopper",
+        "method=amf",
+        "preset=smoke",
+        "num_envs=16",
+        "unroll_length=128",
         "method.model.batch_size=2048",
         "method.model.minibatch_size=64",
         "method.model.epochs=4",
     ]
-    first, state, _ = hopper_warmup
-    fresh = first.intrinsic  # the schedule changes no initial value (models, q)
+    base = trainer_lib.make_trainer(train_mod.load_config(over))
+    with unoptimised():
+        state = jax.jit(base.init)(jax.random.PRNGKey(0))
+    fresh = state.intrinsic  # the schedule changes no initial value (models, q)
+    rollout = jax.jit(base.phases.rollout)
+    for key in jax.random.split(jax.random.PRNGKey(1), 2):
+        state, traj = rollout(state, key)
+        raw = traj.raw_obs.reshape(-1, traj.raw_obs.shape[-1])
+        state = state._replace(obs_stats=running_stats.update(state.obs_stats, raw))
+
     min_q = {}
     for schedule in ("phase", "step"):
         cfg = train_mod.load_config([*over, f"method.model.schedule={schedule}"])

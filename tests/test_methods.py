@@ -5,7 +5,6 @@ iteration on the toy env."""
 
 import functools
 
-import conftest
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -52,27 +51,8 @@ def test_this_file_compiles_unoptimised():
     assert jax.config.read("jax_disable_most_optimizations")
 
 
-# Each method's phases on conftest.hopper_warmup's state: its sizes, small learning phases.
-ON_WARMUP = [
-    *conftest.HOPPER_WARMUP[2:],  # preset, num_envs, unroll_length
-    "total_steps=2048",
-    "warmup_batches=1",
-    "ppo.epochs=1",
-    "ppo.minibatch_size=1024",
-    "method.model.batch_size=32",
-    "method.model.minibatch_size=16",
-    "method.model.epochs=1",
-    "method.hash_buckets=4096",
-]
-XDIST_GROUP = "hopper_warmup"  # conftest: on one worker with test_amf_bonus (one compile)
-
-
 def _cfg(method, *extra, env="hopper"):
     return train_mod.load_config([*TINY, f"env={env}", f"method={method}", *extra])
-
-
-def _warmup_cfg(method, *extra):
-    return train_mod.load_config(["env=hopper", f"method={method}", *ON_WARMUP, *extra])
 
 
 def _traj(raw_obs, action, raw_next_obs):
@@ -342,12 +322,17 @@ def test_module_reward_is_bounded_and_unnormalised():
 
 
 @pytest.fixture(scope="module")
-def shared_rollout(hopper_warmup):
-    """Two real rollouts of Hopper (conftest.hopper_warmup: one physics compile), shared by
-    every method, in the whole `replay_capacity` buffer (AMF's: PPO's would keep one rollout
-    only), and the envs' state after them."""
-    _, state, traj = hopper_warmup
-    return state.replay, state.obs_stats, traj, state.env_state
+def shared_rollout():
+    """Two real rollouts of the tiny Hopper (one physics compile), shared by every method, in
+    the whole `replay_capacity` buffer (AMF's: PPO's would keep one rollout only), and the
+    envs' state after them."""
+    trainer = trainer_lib.make_trainer(_cfg("amf"))
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    rollout = jax.jit(trainer.phases.rollout)
+    state, traj = rollout(state, jax.random.PRNGKey(1))
+    stats = running_stats.update(state.obs_stats, traj.raw_obs.reshape(-1, traj.raw_obs.shape[-1]))
+    state, traj = rollout(state._replace(obs_stats=stats), jax.random.PRNGKey(2))
+    return state.replay, stats, traj, state.env_state
 
 
 class _ResetTo:
@@ -367,7 +352,7 @@ def _model_and_learn(shared, method, *extra):
     """One jitted model phase + learning phase (intrinsic reward, PPO, meta-step) of `method`
     on the shared rollout; returns states before/after, the r_int of the batch and metrics."""
     buf, stats, traj, env_state = shared
-    cfg = _warmup_cfg(method, *extra)
+    cfg = _cfg(method, *extra)
     spec = trainer_lib.make_spec(cfg)
     mod = intrinsic.make(cfg, traj.raw_obs.shape[-1], traj.env_action.shape[-1])
 
