@@ -264,6 +264,11 @@ def test_no_space_for_a_checkpoint_is_one_line_and_resume_goes_on(
     _resumes_to_the_reference(capfd, run_dir, reference)
 
 
+@pytest.mark.skipif(
+    "PYTEST_XDIST_WORKER" in os.environ,
+    reason="signal handling in-process needs the main thread of a plain pytest (`-n 0`); under "
+    "xdist the real-process case below covers two Ctrl-Cs",
+)
 def test_sigint_twice_during_a_save_lets_the_save_finish(
     reference, like, tmp_path, capfd, monkeypatch
 ):
