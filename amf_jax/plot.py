@@ -153,11 +153,20 @@ def curve(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """(env_steps [T], mean [T], std [T], seeds) of metric `key` (element `index` of a list
     metric) over the group's seeds, at the env steps every seed reached; None (non-finite)
-    values are left out of the mean."""
+    values are left out of the mean and of the sample σ (`sample_std`)."""
     steps, y = seed_series(group, key, index)
     with np.errstate(invalid="ignore"), _quiet():
-        mean, std = np.nanmean(y, axis=0), np.nanstd(y, axis=0)
+        mean, std = np.nanmean(y, axis=0), sample_std(y, axis=0)
     return steps, mean, std, y.shape[0]
+
+
+def sample_std(y: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """The sample standard deviation (ddof = 1) along `axis`, NaNs left out; 0 where only one
+    value is finite (a single seed has no spread to show), NaN where none is."""
+    y = np.asarray(y, dtype=float)
+    n = np.sum(np.isfinite(y), axis=axis)
+    with np.errstate(invalid="ignore"), _quiet():
+        return np.sqrt(np.nanvar(y, axis=axis) * n / np.maximum(n - 1, 1))
 
 
 def final_return(group: dict, rows: int = FINAL_ROWS) -> np.ndarray:
@@ -337,7 +346,7 @@ def _k_plot(plt, groups: list[dict], path: Path) -> Path | None:
         k = np.array(list(ks))
         with _quiet():
             mean = np.array([np.nanmean(v) for v in ks.values()])
-            std = np.array([np.nanstd(v) for v in ks.values()])
+            std = np.array([sample_std(v) for v in ks.values()])
         ax.errorbar(k, mean, yerr=std, fmt="o-", capsize=4)
         ax.set_xticks(k)
         ax.set_title(env)

@@ -22,6 +22,7 @@ import yaml
 
 from amf_jax import (
     checkpoint,
+    compile_cache,
     compose,
     errors,
     faults,
@@ -350,6 +351,7 @@ def main(argv: list[str] | None = None, after_chunk=None) -> int:
     """The CLI: the exit code of a run, a sweep (`-m`, or resume= of a sweep's folder),
     `--help` or `--cfg job`. after_chunk: `train`'s test hook."""
     argv = sys.argv[1:] if argv is None else argv
+    compile_cache.enable()
     if sweep.wants(argv):
         return _exit_code(lambda: sweep.run(argv), "Fewer lanes fit")
     try:

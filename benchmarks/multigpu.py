@@ -27,6 +27,7 @@ from pathlib import Path
 import experiments
 import numpy as np
 import report
+import report_data
 from scipy import stats
 
 from amf_jax import plot as plot_lib
@@ -56,14 +57,14 @@ def measure(run_dir: Path) -> dict:
     _, by_seed = plot_lib.load_run(run_dir)
     seed0 = next(iter(by_seed.values()))
     rates = [r["sps"] for r in seed0]  # each chunk's rate, on each of its rows
-    final = report.returns_at(by_seed)
+    final = report_data.returns_at(by_seed)
     return {
         "sps": float(np.median(rates)),
         "compile_s": float(seed0[0]["compile_s"]),
-        "env_steps": report.reached(by_seed),
+        "env_steps": report_data.reached(by_seed),
         "final_return": [float(x) for x in final],
         "final_return_mean": float(np.nanmean(final)),
-        "final_return_std": float(np.nanstd(final)),
+        "final_return_std": float(plot_lib.sample_std(final)),
     }
 
 

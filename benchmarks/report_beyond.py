@@ -12,7 +12,7 @@ arm (the runs' variants, read off each sweep's sweep.json by their c and w), wit
 return, the return at the env steps every arm reached, the behaviour columns (episode length,
 forward velocity, the time-limit share), the bonus's batch mean (`intrinsic/reward_mean`, which
 is exactly what c = 1 sets to 0), α's trajectory (`alpha_path`) and the device; then the claims
-rows (`CLAIMS`, the verdict rules of report.claims_table, plus: a run not finished gives no
+rows (`CLAIMS`, the verdict rules of report_claims.claims_table, plus: a run not finished gives no
 verdict) and one sentence on whether the paper's claim holds once the survival reward is out.
 A run stopped part-way (`<name>_part`, kept where the whole one is missing) is shown with the
 steps it reached and decides nothing.
@@ -21,8 +21,11 @@ steps it reached and decides nothing.
 import json
 from pathlib import Path
 
+import experiments  # benchmarks/ is the script's directory
 import numpy as np
-import report as core  # benchmarks/report.py (which imports this module where it is used)
+import report_data as data
+import report_stats
+import report_tables
 
 from amf_jax import plot as plot_lib
 
@@ -42,7 +45,7 @@ ARMS = {
     "surprise_c1": ("Surprise, c = 1 (centred)", "surprise", {"center": 1.0}),
     "ppo": ("PPO", None, {}),
 }
-# (claim, the arm in the role of "AMF", the others): the verdicts of report.claims_table.
+# (claim, the arm in the role of "AMF", the others): the verdicts of report_claims.claims_table.
 CLAIMS = (
     (
         "centred AMF (c = 1, w = 1) top-level against centred Surprise, PPO and uncentred AMF",
@@ -73,18 +76,18 @@ class Arm:
         self.name = name
         self.config, self.rows = plot_lib.load_run(runs / name)
         top = runs / name.split("/")[0]
-        self.wall = core._wall(top) if "/" in name else core._wall(runs / name)
+        self.wall = data.read_wall(top) if "/" in name else data.read_wall(runs / name)
         self.finished = finished and bool(self.wall.get("finished", False))
 
     @property
     def devices(self) -> set[str]:
-        return {d.split(" (")[0] for d in core.wall_devices(self.wall)}
+        return {d.split(" (")[0] for d in data.wall_devices(self.wall)}
 
 
 def _variant(runs: Path, sweep: str, values: dict) -> tuple[str, bool] | None:
     """(`sweep/<dir>`, finished) of the variant of `sweep` with `values` (method.<key>: v), from
     its sweep.json; None where the sweep or that variant's metrics are not there."""
-    path = runs / sweep / core.experiments.SWEEP_FILE
+    path = runs / sweep / experiments.SWEEP_FILE
     if not path.exists():
         return None
     for var in json.loads(path.read_text())["variants"]:
@@ -121,14 +124,14 @@ def alpha_path(rows_by_seed: dict, steps=ALPHA_STEPS) -> str:
     with its env steps. "" where α is not logged."""
     if not any(r.get("amf/alpha") is not None for rows in rows_by_seed.values() for r in rows):
         return ""
-    reach = core.reached(rows_by_seed)
+    reach = data.reached(rows_by_seed)
     cells = []
     for at in (s for s in steps if s <= reach):
         x = [
             next((r["amf/alpha"] for r in reversed(rows) if r["env_steps"] <= at), np.nan)
             for rows in rows_by_seed.values()
         ]
-        cells.append(f"{at / 1e6:g}M: {core._mean_std(np.asarray(x, float), '.1f')}")
+        cells.append(f"{at / 1e6:g}M: {report_stats.mean_std(np.asarray(x, float), '.1f')}")
     by_it: dict[int, list[float]] = {}
     steps_of: dict[int, int] = {}
     for rows in rows_by_seed.values():
@@ -145,7 +148,7 @@ def alpha_path(rows_by_seed: dict, steps=ALPHA_STEPS) -> str:
 
 def _bonus_cell(rows_by_seed: dict) -> str:
     """The bonus's batch mean at each seed's last row: mean over seeds (range)."""
-    x = core._last(rows_by_seed, "intrinsic/reward_mean")
+    x = data.last(rows_by_seed, "intrinsic/reward_mean")
     if not np.isfinite(x).any():
         return ""
     return f"{np.nanmean(x):+.2f} ({np.nanmin(x):+.2f} to {np.nanmax(x):+.2f})"
@@ -153,7 +156,7 @@ def _bonus_cell(rows_by_seed: dict) -> str:
 
 def arms_table(arms: dict[str, Arm]) -> tuple[str, int]:
     """One row per arm present; -> (the table, the env steps every arm reached)."""
-    common = min((core.reached(a.rows) for a in arms.values()), default=0)
+    common = min((data.reached(a.rows) for a in arms.values()), default=0)
     header = [
         "arm",
         "run",
@@ -171,32 +174,32 @@ def arms_table(arms: dict[str, Arm]) -> tuple[str, int]:
     ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for key, arm in arms.items():
-        finals = core.returns_at(arm.rows)
+        finals = data.returns_at(arm.rows)
         learns = arm.config.get("method.fusion") == "alpha" and ARMS[key][1] == "amf"
         cells = [
             ARMS[key][0],
             f"`{arm.name}`",
             str(int(np.isfinite(finals).sum())),
-            f"{core.reached(arm.rows):,}",
-            core._mean_std(finals),
-            core._mean_std(core.returns_at(arm.rows, common)),
-            f"{np.nanmean(core._last(arm.rows, 'episode_length')):.0f}",
-            *core._motion_cells(arm.rows),
+            f"{data.reached(arm.rows):,}",
+            report_stats.mean_std(finals),
+            report_stats.mean_std(data.returns_at(arm.rows, common)),
+            f"{np.nanmean(data.last(arm.rows, 'episode_length')):.0f}",
+            *report_tables.motion_cells(arm.rows),
             _bonus_cell(arm.rows) if ARMS[key][1] else "",
             alpha_path(arm.rows) if learns else "",
             "yes" if arm.finished else "no (stopped part-way)",
-            core.device_cell(arm.wall),
+            data.device_cell(arm.wall),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines), common
 
 
 def claim_rows(arms: dict[str, Arm], label: str) -> list[tuple[str, str]]:
-    """(table row, verdict) per claim: report.claims_table's columns and rules (supported: the
-    first arm better than every other at p < 0.05; partly: than some; not supported: than
-    none), at the env steps every arm of the row reached; not run where an arm is missing or
-    not finished (the comparisons made so far still shown); mixed platforms where the arms'
-    devices differ."""
+    """(table row, verdict) per claim: report_claims.claims_table's columns and rules
+    (supported: the first arm better than every other at p < 0.05; partly: than some; not
+    supported: than none), at the env steps every arm of the row reached; not run where an arm
+    is missing or not finished (the comparisons made so far still shown); mixed platforms where
+    the arms' devices differ."""
     out = []
     for claim, first, others in CLAIMS:
         text = f"Beyond the paper, {label}: {claim}"
@@ -213,11 +216,11 @@ def claim_rows(arms: dict[str, Arm], label: str) -> list[tuple[str, str]]:
             out.append((f"| {text} | {platform} | | | {missing} | **not run** |", "not run"))
             continue
         rows = {k: arms[k].rows for k in (first, *made)}
-        common = min(core.reached(r) for r in rows.values())
-        ref = core.returns_at(rows[first], common)
+        common = min(data.reached(r) for r in rows.values())
+        ref = data.returns_at(rows[first], common)
         cells, wins = [], 0
         for k in made:
-            diff, low, high, p = core.welch(ref, core.returns_at(rows[k], common))
+            diff, low, high, p = report_stats.welch(ref, data.returns_at(rows[k], common))
             wins += diff > 0 and p < 0.05
             cells.append(f"{ARMS[k][0]} {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}")
         stopped = [k for k in (first, *made) if not arms[k].finished]
@@ -227,10 +230,11 @@ def claim_rows(arms: dict[str, Arm], label: str) -> list[tuple[str, str]]:
             cells.append(f"{', '.join(why)}: so far, no verdict")
             verdict = "not run"
         else:
-            verdict = core._verdict(wins, len(others))
+            verdict = report_stats.verdict(wins, len(others))
         out.append(
             (
-                f"| {text} | {platform} | {common:,} | {ARMS[first][0]} {core._mean_std(ref)} | "
+                f"| {text} | {platform} | {common:,} | "
+                + f"{ARMS[first][0]} {report_stats.mean_std(ref)} | "
                 + "<br>".join(cells)
                 + f" | **{verdict}** |",
                 verdict,

@@ -1,6 +1,7 @@
 """`python -m amf_jax.plot`: grouping by config, mean ± σ over seeds, the PNGs (no training)."""
 
 import json
+from statistics import stdev
 
 import numpy as np
 import pytest
@@ -64,7 +65,8 @@ def test_curve_is_mean_and_std_over_seeds_with_missing_values_left_out(runs):
     x, mean, std, n = plot.curve(group, "episode_return")
     assert n == 3 and list(x) == [128, 256, 384, 512]
     np.testing.assert_allclose(mean, [11.5, 21.0, 31.0, 41.0])  # (11+12)/2, (20+21+22)/3, ...
-    np.testing.assert_allclose(std, [0.5, np.std([0, 1, 2])] + [np.std([0, 1, 2])] * 2)
+    # the sample σ (ddof = 1), as statistics.stdev computes it
+    np.testing.assert_allclose(std, [stdev([11, 12])] + [stdev([0, 1, 2])] * 3)
     _, alpha, _, _ = plot.curve(group, "amf/alpha")
     np.testing.assert_allclose(alpha, np.arange(1, 5) * 2.0)  # mean of (seed + 1) = 2
 
@@ -183,7 +185,7 @@ def test_bonus_and_behaviour_plots_from_list_metrics(tmp_path):
     _, mean, std, n = plot.curve(group, "intrinsic/ensemble_term", 1)
     assert n == 2
     np.testing.assert_allclose(mean, 3.0 * np.arange(1, 5))  # 2 * mean(seed + 1) * i
-    np.testing.assert_allclose(std, 1.0 * np.arange(1, 5))
+    np.testing.assert_allclose(std, [stdev([2.0 * i, 4.0 * i]) for i in range(1, 5)])
     _, progress, _, _ = plot.curve(group, "intrinsic/progress", 1)
     np.testing.assert_allclose(progress, 0.3)  # seed 0's None left out
     x, y = plot.seed_series(group, "episode_time_limit")

@@ -1,9 +1,11 @@
-"""benchmarks/report.py and benchmarks/experiments.py: the report's numbers and the run import."""
+"""benchmarks/report*.py and benchmarks/experiments.py: the report's numbers and the run import."""
 
+import ast
 import gzip
 import io
 import json
 import signal
+import statistics
 import subprocess
 import sys
 import tarfile
@@ -18,6 +20,13 @@ from scipy import stats
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import experiments  # noqa: E402
 import report  # noqa: E402
+import report_beta  # noqa: E402
+import report_claims  # noqa: E402
+import report_data  # noqa: E402
+import report_stats  # noqa: E402
+import report_tables  # noqa: E402
+
+from amf_jax import plot as plot_lib  # noqa: E402
 
 
 def _run(path: Path, method: str, finals: list[float], steps: int, fusion="alpha"):
@@ -37,21 +46,22 @@ def _run(path: Path, method: str, finals: list[float], steps: int, fusion="alpha
 
 
 def test_returns_at_takes_each_seeds_last_row_at_or_before_the_steps(tmp_path):
-    _, rows = report.plot_lib.load_run(_run(tmp_path / "a", "amf", [50.0, 70.0], 4000))
-    np.testing.assert_array_equal(report.returns_at(rows), [50.0, 70.0])
-    np.testing.assert_array_equal(report.returns_at(rows, 2500), [2.0, 3.0])  # 2000 steps
-    assert report.reached(rows) == 4000
+    _, rows = plot_lib.load_run(_run(tmp_path / "a", "amf", [50.0, 70.0], 4000))
+    np.testing.assert_array_equal(report_data.returns_at(rows), [50.0, 70.0])
+    np.testing.assert_array_equal(report_data.returns_at(rows, 2500), [2.0, 3.0])  # 2000 steps
+    assert report_data.reached(rows) == 4000
 
 
 def test_table_compares_at_common_steps_with_welchs_test(tmp_path):
     runs = tmp_path / "runs"
     _run(runs / "h_amf", "amf", [10.0, 12.0, 15.0], 3000)
     _run(runs / "h_ppo", "ppo", [1.0, 2.0, 9.0, 4.0], 5000)  # ran further: compared at 3000
-    table = report.section_table(["h_amf", "h_ppo", "h_none"], "h_amf", runs)
+    table = report_tables.section_table(["h_amf", "h_ppo", "h_none"], "h_amf", runs)
     lines = table.splitlines()
     assert "return at 3,000 steps" in lines[0]
     ppo = lines[3].split(" | ")
-    assert ppo[3] == "5,000" and ppo[4] == "4 ± 3"  # final: mean 4, std 2.92
+    finals = [1.0, 2.0, 9.0, 4.0]  # mean ± sample σ: 4 ± 3.37
+    assert ppo[3] == "5,000" and ppo[4] == f"{np.mean(finals):.0f} ± {statistics.stdev(finals):.0f}"
     # At 3000 steps ppo's seeds log 3 + seed; Welch's t-test by hand against amf's finals.
     a, b = np.array([10.0, 12.0, 15.0]), 3.0 + np.arange(4)
     va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
@@ -61,14 +71,14 @@ def test_table_compares_at_common_steps_with_welchs_test(tmp_path):
     assert ppo[7] == "25"  # episode length: mean over seeds of 10 (seed + 1)
     assert "Not run yet: `h_none`." in table
     # A section none of whose runs exist yet names no step count in its header.
-    empty = report.section_table(["h_none"], "h_none", runs).splitlines()[0]
+    empty = report_tables.section_table(["h_none"], "h_none", runs).splitlines()[0]
     assert "return at the steps all reached" in empty and "0 steps" not in empty
 
 
 def test_table_without_a_reference_run_has_no_p_column(tmp_path):
     runs = tmp_path / "runs"
     _run(runs / "h_amf", "amf", [10.0, 12.0, 15.0], 3000)
-    header, rule, row = report.section_table(["h_amf"], None, runs).splitlines()
+    header, rule, row = report_tables.section_table(["h_amf"], None, runs).splitlines()
     assert "p vs" not in header and "None" not in header
     cells = row.strip("| ").split(" | ")
     assert len(cells) == header.count("|") - 1 == rule.count("|") - 1
@@ -235,7 +245,7 @@ def test_seed_halves_import_as_the_run_of_ten_seeds(tmp_path, capsys):
     assert (config["seed"], config["num_seeds"]) == (0, 10)
     assert config["run_dir"] == "/tmp/cpu/halfcheetah_amf_1m"
     assert config["checkpoint_every"] == 32  # the first half's
-    np.testing.assert_array_equal(report.returns_at(rows), finals[0] + finals[1])
+    np.testing.assert_array_equal(report_data.returns_at(rows), finals[0] + finals[1])
     assert sorted(rows) == list(range(10))
     wall = json.loads((run / "wall.json").read_text())
     assert wall["wall_s"] == 105.0 and wall["finished"] and wall["device"] == "cpu"
@@ -478,29 +488,31 @@ def test_wall_cell_is_a_lower_bound_when_a_segments_time_is_unknown(tmp_path):
     run = _run(tmp_path / "runs" / "h_ppo", "ppo", [1.0], 1000)
     wall = {"wall_s": 594.8, "finished": True, "device": "cpu", "wall_s_complete": False}
     (run / "wall.json").write_text(json.dumps(wall))
-    header, _, row = report.section_table(["h_ppo"], None, tmp_path / "runs").splitlines()
+    header, _, row = report_tables.section_table(["h_ppo"], None, tmp_path / "runs").splitlines()
     cells = dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
     assert cells["wall"] == "≥ 595 s"
     (run / "wall.json").write_text(json.dumps({**wall, "wall_s_complete": True}))
-    header, _, row = report.section_table(["h_ppo"], None, tmp_path / "runs").splitlines()
+    header, _, row = report_tables.section_table(["h_ppo"], None, tmp_path / "runs").splitlines()
     assert " 595 s " in row and "≥" not in row
 
 
 def test_device_cell_spans_every_segment_and_both_halves():
     one = {"device": "cpu", "parallel": 1}
-    assert report.device_cell(one) == "cpu (1)"
-    assert report.device_cell({}) == "? (1)"
+    assert report_data.device_cell(one) == "cpu (1)"
+    assert report_data.device_cell({}) == "? (1)"
     # humanoid_disagreement_1m: 8 started beside it, then 3, then 2 (the last segment's).
     segments = [{"device": "NVIDIA H200", "parallel": n} for n in (8, 3, 2)]
     wall = {"device": "NVIDIA H200", "parallel": 2, "segments": segments}
-    assert report.device_cell(wall) == "NVIDIA H200 (2–8)"
+    assert report_data.device_cell(wall) == "NVIDIA H200 (2–8)"
     # A segment whose orchestrator was killed is listed with nothing known.
     lost = {"device": None, "parallel": None}
-    assert report.device_cell({**wall, "segments": [lost, *segments[1:]]}) == "NVIDIA H200 (2–3)"
+    assert (
+        report_data.device_cell({**wall, "segments": [lost, *segments[1:]]}) == "NVIDIA H200 (2–3)"
+    )
     halves = [{"device": "cpu", "parallel": 2}, {"device": "cpu", "parallel": 2, "segments": []}]
-    assert report.device_cell({"device": "cpu", "parallel": 2, "halves": halves}) == "cpu (2)"
+    assert report_data.device_cell({"device": "cpu", "parallel": 2, "halves": halves}) == "cpu (2)"
     mixed = [{"device": "cpu", "parallel": 1}, {"device": "NVIDIA H100", "parallel": 3}]
-    assert report.device_cell({"segments": mixed}) == "NVIDIA H100 / cpu (1–3)"
+    assert report_data.device_cell({"segments": mixed}) == "NVIDIA H100 / cpu (1–3)"
 
 
 def test_platforms_of_the_claims_table_count_every_segment(tmp_path):
@@ -514,13 +526,13 @@ def test_platforms_of_the_claims_table_count_every_segment(tmp_path):
     for name, wall in walls.items():
         (tmp_path / name).mkdir()
         (tmp_path / name / "wall.json").write_text(json.dumps(wall))
-    assert report._devices(tmp_path, ["a"]) == {"cpu", "NVIDIA H100"}
-    assert report._devices(tmp_path, ["b"]) == {"cpu"}
+    assert report_data.devices(tmp_path, ["a"]) == {"cpu", "NVIDIA H100"}
+    assert report_data.devices(tmp_path, ["b"]) == {"cpu"}
     # Without wall.json: run_info.json's devices, without the note the table cell carries.
     (tmp_path / "c").mkdir()
     starts = {"starts": [{"devices": ["cuda:0 NVIDIA H200"]}]}
     (tmp_path / "c" / "run_info.json").write_text(json.dumps(starts))
-    assert report._devices(tmp_path, ["c"]) == {"cuda:0 NVIDIA H200"}
+    assert report_data.devices(tmp_path, ["c"]) == {"cuda:0 NVIDIA H200"}
 
 
 def test_behaviour_columns_from_the_last_rows(tmp_path):
@@ -529,7 +541,9 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
 
     def cells_of(rows):  # the run's table row, column -> cell, with `rows` as its metrics
         (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-        header, _, row = report.section_table(["h_amf"], None, tmp_path / "runs").splitlines()
+        header, _, row = report_tables.section_table(
+            ["h_amf"], None, tmp_path / "runs"
+        ).splitlines()
         return dict(zip(header.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
 
     for r in rows:
@@ -541,8 +555,8 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
         r["intrinsic/progress"] = [0.5, 0.02]
         r["intrinsic/largest_fraction"] = [0.9, 0.1] if s == 0 else [0.2, 0.8]
     cells = cells_of(rows)
-    assert cells["forward velocity"] == "1.00 ± 0.50"
-    assert cells["time-limit episodes"] == "0.50 ± 0.50"
+    assert cells["forward velocity"] == f"1.00 ± {statistics.stdev([0.5, 1.5]):.2f}"  # 0.71
+    assert cells["time-limit episodes"] == f"0.50 ± {statistics.stdev([1.0, 0.0]):.2f}"
     assert cells["min q"] == "0.100 (1/2 one-hot)"
     for r in rows:  # K = 3: one weight at 0 leaves two models, two at 0 a one-hot q
         r["amf/q"] = [0.2, 0.3, 0.5] if r["seed"] == 0 else [0.6, 0.0, 0.4]
@@ -557,7 +571,7 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
     assert cells["ensemble term / progress (largest, range over seeds)"] == "1.60 / 0.26 (0.2–3.0)"
     # A run made before these metrics has empty cells, not NaN.
     _run(tmp_path / "runs" / "h_old", "amf", [1.0], 1000)
-    header, _, row = report.section_table(["h_old"], None, tmp_path / "runs").splitlines()
+    header, _, row = report_tables.section_table(["h_old"], None, tmp_path / "runs").splitlines()
     old = dict(zip(header.strip("| ").split(" | "), row.strip("|").split("|"), strict=True))
     assert old["forward velocity"].strip() == "" and old["min q"].strip() == ""
 
@@ -565,14 +579,47 @@ def test_behaviour_columns_from_the_last_rows(tmp_path):
 def test_welch_difference_ci_and_p_match_scipy():
     rng = np.random.default_rng(3)
     a, b = rng.normal(10.0, 2.0, 10), rng.normal(7.0, 5.0, 8)
-    diff, low, high, p = report.welch(a, b)
+    diff, low, high, p = report_stats.welch(a, b)
     ref = stats.ttest_ind(a, b, equal_var=False)
     ci = ref.confidence_interval(0.95)
     np.testing.assert_allclose(
         [diff, low, high, p], [a.mean() - b.mean(), ci.low, ci.high, ref.pvalue]
     )
-    with_nan = report.welch(np.append(a, np.nan), b)  # a seed without a return is left out
+    with_nan = report_stats.welch(np.append(a, np.nan), b)  # a seed without a return is left out
     np.testing.assert_allclose(with_nan, (diff, low, high, p))
+
+
+def test_mean_std_is_the_sample_sigma_over_the_seeds_with_a_value():
+    x = np.array([10.0, 12.0, 15.0, np.nan])  # the seed without a value is left out
+    assert report_stats.mean_std(x) == f"{np.mean(x[:3]):.0f} ± {statistics.stdev(x[:3]):.0f}"
+    assert report_stats.mean_std(x, ".2f") == "12.33 ± 2.52"  # ddof = 0 would give 2.05
+    assert report_stats.sample_std(x) == pytest.approx(np.std(x[:3], ddof=1))
+    assert report_stats.mean_std(np.array([7.0, np.nan])) == "7"  # one seed: no σ
+
+
+def test_report_modules_import_no_circle_and_no_private_name_of_another():
+    """benchmarks/report*.py: imports between them form no circle, none uses another's
+    `_private` name, and none is over 400 lines."""
+    bench = Path(report.__file__).parent
+    paths = {p.stem: p for p in bench.glob("report*.py")}
+    deps = {}
+    for name, path in paths.items():
+        text = path.read_text()
+        assert len(text.splitlines()) <= 400, name
+        tree = ast.parse(text)
+        imports = [a for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        imported = {a.name: a.asname or a.name for a in imports if a.name in paths}
+        deps[name] = set(imported)
+        local = set(imported.values())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+                private = node.value.id in local and node.attr.startswith("_")
+                assert not private, f"{name} uses {node.value.id}.{node.attr}"
+
+    def reaches(a, b, seen=()):
+        return any(d == b or (d not in seen and reaches(d, b, (*seen, d))) for d in deps[a])
+
+    assert not [name for name in deps if reaches(name, name)]
 
 
 def test_claims_table_verdicts(tmp_path, monkeypatch):
@@ -597,8 +644,8 @@ def test_claims_table_verdicts(tmp_path, monkeypatch):
         ("partial", [("cpu", "amf", ["low", "nowhere"])]),
         ("qualitative", None, "not run", "why not"),
     ]
-    monkeypatch.setattr(report, "CLAIMS", claims)
-    rows = report.claims_table(runs).splitlines()[2:]
+    monkeypatch.setattr(report_claims, "CLAIMS", claims)
+    rows = report_claims.claims_table(runs).splitlines()[2:]
     verdicts = [r.rsplit("**", 2)[1] for r in rows]
     assert verdicts == [
         "supported",
@@ -612,7 +659,9 @@ def test_claims_table_verdicts(tmp_path, monkeypatch):
         "not run",
         "not run",
     ]
-    diff, low, high, p = report.welch(np.array([50.0, 52, 51, 49]), np.array([10.0, 12, 11, 9]))
+    diff, low, high, p = report_stats.welch(
+        np.array([50.0, 52, 51, 49]), np.array([10.0, 12, 11, 9])
+    )
     assert f"`low` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}" in rows[0]
     assert "runs missing" not in rows[5] and "runs missing (2 of 3 made)" in rows[6]
     assert "runs missing (1 of 2 made)" in rows[7] and "`" not in rows[7].split("|")[5]
@@ -629,8 +678,8 @@ def test_brown_forsythe_is_the_anova_of_absolute_deviations_from_the_median():
     between = sum(x.size * (x.mean() - grand) ** 2 for x in z)  # k - 1 = 1 degree of freedom
     within = sum(((x - x.mean()) ** 2).sum() for x in z) / (a.size + b.size - 2)
     expected = stats.f.sf(between / within, 1, a.size + b.size - 2)
-    np.testing.assert_allclose(report.brown_forsythe(a, b), expected, rtol=1e-12)
-    np.testing.assert_allclose(report.brown_forsythe(np.append(a, np.nan), b), expected)
+    np.testing.assert_allclose(report_stats.brown_forsythe(a, b), expected, rtol=1e-12)
+    np.testing.assert_allclose(report_stats.brown_forsythe(np.append(a, np.nan), b), expected)
 
 
 def test_variance_claim_compares_the_envs_that_have_both_runs(tmp_path, monkeypatch):
@@ -649,14 +698,14 @@ def test_variance_claim_compares_the_envs_that_have_both_runs(tmp_path, monkeypa
     pairs = [(e.upper(), f"{e}_amf", f"{e}_module") for e in "abcd"]
 
     def verdict_and_row(pairs):
-        monkeypatch.setattr(report, "CLAIMS", [("variance", "variance", pairs)])
-        row = report.claims_table(runs).splitlines()[2]
+        monkeypatch.setattr(report_claims, "CLAIMS", [("variance", "variance", pairs)])
+        row = report_claims.claims_table(runs).splitlines()[2]
         return row.rsplit("**", 2)[1], row
 
     verdict, row = verdict_and_row(pairs)
     assert verdict == "partly"  # smaller in A, larger in B; C has no module, D mixes platforms
-    sa, sm = np.std(tight), np.std(wide)
-    p = report.brown_forsythe(np.array(tight), np.array(wide))
+    sa, sm = statistics.stdev(tight), statistics.stdev(wide)  # the sample σ
+    p = report_stats.brown_forsythe(np.array(tight), np.array(wide))
     assert p < 0.05
     assert f"A (3,000 steps): σ `a_amf` {sa:.0f}, `a_module` {sm:.0f}, ratio {sa / sm:.2f}" in row
     assert f"p = {p:.2g}" in row and "D: mixed platforms" in row and "C (" not in row
@@ -704,7 +753,7 @@ def _cells(table: str) -> list[dict]:
 
 
 def test_sensitivity_chooses_on_seeds_10_to_14_and_reports_seeds_0_to_9(tmp_path):
-    assert report.TABLE1_BETA == experiments.SENSITIVITY_BETAS[1]
+    assert report_beta.TABLE1_BETA == experiments.SENSITIVITY_BETAS[1]
     rng = np.random.default_rng(0)
     # AMF: β = 0.2 is best on seeds 10-14 (mean 300), β = 0.002 on seeds 0-9 (and on all 15).
     amf = {
@@ -719,7 +768,7 @@ def test_sensitivity_chooses_on_seeds_10_to_14_and_reports_seeds_0_to_9(tmp_path
     }
     _sens_sweep(tmp_path, "amf", amf)
     _sens_sweep(tmp_path, "surprise", surprise)
-    table = report.sensitivity_table("hopper", tmp_path)
+    table = report_beta.sensitivity_table("hopper", tmp_path)
     assert "seeds 10–14 is chosen" in table and "seeds 0–9 of every β are reported" in table
     rows = _cells(table)
     assert [(r["method"], r["β"]) for r in rows] == [
@@ -734,8 +783,9 @@ def test_sensitivity_chooses_on_seeds_10_to_14_and_reports_seeds_0_to_9(tmp_path
     assert [r[score] for r in rows[:3]] == ["**300**", "200", "250"]
     for row, last in zip(rows, [*amf.values(), *surprise.values()], strict=True):
         reported = last[:10]
-        assert row["final return (seeds 0–9)"] == f"{reported.mean():.0f} ± {reported.std():.0f}"
-        assert row["forward velocity"] == "4.50 ± 2.87"  # seeds 0-9's 0..9, not 0..14's
+        sd = statistics.stdev(reported)
+        assert row["final return (seeds 0–9)"] == f"{reported.mean():.0f} ± {sd:.0f}"
+        assert row["forward velocity"] == "4.50 ± 3.03"  # seeds 0-9's 0..9, not 0..14's
         assert row["env steps"] == "2,000" and row["status"] == "finished"
     bullets = [line for line in table.splitlines() if line.startswith("- ")]
     welch_lines = [bullets[0], *bullets[2:]]
@@ -754,11 +804,11 @@ def test_sensitivity_chooses_on_seeds_10_to_14_and_reports_seeds_0_to_9(tmp_path
 
 
 def test_sensitivity_without_runs_and_with_an_unfinished_sweep(tmp_path):
-    empty = report.sensitivity_table("hopper", tmp_path)
+    empty = report_beta.sensitivity_table("hopper", tmp_path)
     assert empty.startswith("Selection protocol: three β") and "0.2, 0.02, 0.002" in empty
     assert empty.splitlines()[-2].startswith("| method | β |") and "AMF −" not in empty
     _sens_sweep(tmp_path, "amf", {b: np.arange(15.0) for b in (0.2, 0.02)}, "stopped")
-    rows = _cells(report.sensitivity_table("hopper", tmp_path))
+    rows = _cells(report_beta.sensitivity_table("hopper", tmp_path))
     assert [r["β"] for r in rows] == ["0.2", "0.02 (Table 1)"]  # nothing chosen, no bold
     assert rows[0]["status"] == "stopped"
 
@@ -766,7 +816,7 @@ def test_sensitivity_without_runs_and_with_an_unfinished_sweep(tmp_path):
 def test_sensitivity_progress_counts_finished_runs_and_names_the_missing_beta(tmp_path):
     sweeps = list(experiments.SENSITIVITY)
     assert len(sweeps) == 4 and len(experiments.SENSITIVITY_BETAS) == 3
-    assert report.sensitivity_progress(tmp_path) == (
+    assert report_beta.sensitivity_progress(tmp_path) == (
         "Progress: 0 of 12 runs (sweep × β) have finished; still to run: "
         + "; ".join(f"`{name}` at β 0.2, 0.02, 0.002" for name in sweeps)
         + "."
@@ -776,7 +826,7 @@ def test_sensitivity_progress_counts_finished_runs_and_names_the_missing_beta(tm
     record = json.loads((tmp_path / "sens_hopper_surprise" / "sweep.json").read_text())
     record["variants"][1]["status"] = "stopped"  # β 0.02 stopped, β 0.002 has no variant
     (tmp_path / "sens_hopper_surprise" / "sweep.json").write_text(json.dumps(record))
-    line = report.sensitivity_progress(tmp_path)
+    line = report_beta.sensitivity_progress(tmp_path)
     assert line.startswith("Progress: 4 of 12 runs (sweep × β) have finished; still to run: ")
     assert "`sens_hopper_surprise` at β 0.02, 0.002" in line and "sens_hopper_amf`" not in line
     walker = [name for name in sweeps if "walker2d" in name]
@@ -791,7 +841,7 @@ def test_sensitivity_progress_counts_finished_runs_and_names_the_missing_beta(tm
     record["variants"][1]["status"] = "finished"
     record["variants"].append({"index": 2, "values": {"env.beta": 0.002}, "status": "finished"})
     (tmp_path / "sens_hopper_surprise" / "sweep.json").write_text(json.dumps(record))
-    assert report.sensitivity_progress(tmp_path) == (
+    assert report_beta.sensitivity_progress(tmp_path) == (
         "Progress: 12 of 12 runs (sweep × β) have finished; every sweep is whole."
     )
 
@@ -846,7 +896,7 @@ def test_sensitivity_parts_import_into_their_sweep_and_choose_once_all_are_in(tm
     assert record["parts"]["2"]["name"] == "sens_hopper_amf_b0.002"
     with pytest.raises(ValueError, match="variant 1 is not run"):
         experiments.select_variant(sweep, experiments.SENSITIVITY_SELECT)
-    table = report.sensitivity_table("hopper", dest)
+    table = report_beta.sensitivity_table("hopper", dest)
     assert [r["β"] for r in _cells(table)] == ["0.2", "0.002"]  # nothing chosen yet
     assert "`sens_hopper_amf_b0.2`, `sens_hopper_amf_b0.002`" in table
     # The last part, from a tar: now the β best on seeds 10-14 is chosen, as in one sweep.
@@ -854,9 +904,12 @@ def test_sensitivity_parts_import_into_their_sweep_and_choose_once_all_are_in(tm
     experiments.pack(tmp_path / "src2", tmp_path / "p.tar.gz")
     experiments.import_runs(tmp_path / "p.tar.gz", dest, every=1)
     assert experiments.select_variant(sweep, experiments.SENSITIVITY_SELECT)["index"] == 1
-    rows = _cells(report.sensitivity_table("hopper", dest))
+    rows = _cells(report_beta.sensitivity_table("hopper", dest))
     assert [r["β"] for r in rows] == ["0.2", "**0.02 (Table 1)**", "0.002"]
-    assert rows[1]["final return (seeds 0–9)"] == f"{np.mean(finals[0.02][:10]):.0f} ± 3"
+    reported = finals[0.02][:10]
+    assert rows[1]["final return (seeds 0–9)"] == (
+        f"{np.mean(reported):.0f} ± {statistics.stdev(reported):.0f}"
+    )
     first = (sweep / "sweep.json").read_bytes()
     experiments.import_runs(src, dest, every=1)
     assert (sweep / "sweep.json").read_bytes() == first
@@ -937,9 +990,9 @@ def test_report_writes_the_sensitivity_sections(tmp_path):
 
 
 def test_protocol_sections_and_claims_name_every_fig2_method():
-    envs = [env for env, _, _ in report.PROTOCOL_ENVS]
+    envs = [env for env, _, _ in report_claims.PROTOCOL_ENVS]
     assert envs == ["hopper", "walker2d", "ant", "halfcheetah", "humanoid", "inverted_pendulum"]
-    for env, suffix, _ in report.PROTOCOL_ENVS:
+    for env, suffix, _ in report_claims.PROTOCOL_ENVS:
         names, reference = report.SECTIONS[f"protocol_{env}"]
         assert reference == f"{env}_amf{suffix}"
         assert all(n in experiments.EXPERIMENTS for n in names)
@@ -955,7 +1008,7 @@ def test_platform_rows_names_the_first_row_to_differ_and_the_spread_at_the_last(
         r["sps"] = 123.0  # a timing: never counted as a difference
     same = "".join(json.dumps(r) + "\n" for r in rows)
     (b / "metrics.jsonl").write_text(same)
-    text = report.platform_rows(a, b)
+    text = report_tables.platform_rows(a, b)
     assert "9 rows" in text and ", 9 agree" in text and text.endswith("timings.")
     # seed 1 at iteration 2, then every seed's last return
     for r in rows:
@@ -964,13 +1017,14 @@ def test_platform_rows_names_the_first_row_to_differ_and_the_spread_at_the_last(
         if r["iteration"] == 3:
             r["episode_return"] *= {0: 1.1, 1: 0.5, 2: 1.0}[r["seed"]]
     (b / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    text = report.platform_rows(a, b)
+    text = report_tables.platform_rows(a, b)
     assert ", 6 agree" in text  # (1, 2), (0, 3) and (1, 3) differ; seed 2 ends equal
     assert "iteration 2 (seed 1: return 3.0 against 3.0)" in text
     x, y = np.array([10.0, 20.0, 40.0]), np.array([11.0, 10.0, 40.0])
     rel = np.abs(x - y) / y
     assert f"{100 * np.median(rel):.1f} % in the median ({100 * rel.max():.1f} % at most)" in text
     p = stats.ttest_ind(x, y, equal_var=False).pvalue
-    assert f"{x.mean():.0f} ± {x.std():.0f} against {y.mean():.0f} ± {y.std():.0f}" in text
+    sx, sy = statistics.stdev(x), statistics.stdev(y)
+    assert f"{x.mean():.0f} ± {sx:.0f} against {y.mean():.0f} ± {sy:.0f}" in text
     assert f"Welch p = {p:.2g})." in text
-    assert report.platform_rows(a, tmp_path / "none") == "`none` is not run."
+    assert report_tables.platform_rows(a, tmp_path / "none") == "`none` is not run."

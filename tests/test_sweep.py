@@ -253,9 +253,9 @@ def _benchmarks():
 
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
     import experiments
-    import report
+    import report_beta
 
-    return experiments, report
+    return experiments, report_beta
 
 
 @pytest.mark.parametrize("name", ["beta_hopper_amf", "beta_walker2d_surprise"])
@@ -283,7 +283,7 @@ def test_sensitivity_sweeps_and_their_parts_are_valid_sweeps(name, tmp_path):
 
 
 def test_selection_picks_the_best_mean_final_return_and_the_table_marks_it(tmp_path):
-    experiments, report = _benchmarks()
+    experiments, report_beta = _benchmarks()
     finals = {0: (100.0, 300.0), 1: (250.0, 260.0), 2: (400.0, 0.0)}  # means 200, 255, 200
     variants = []
     for i, (a, b) in finals.items():
@@ -309,13 +309,13 @@ def test_selection_picks_the_best_mean_final_return_and_the_table_marks_it(tmp_p
     (tmp_path / "beta_hopper_amf" / "sweep.json").write_text(json.dumps({"variants": variants}))
     best = experiments.select_variant(tmp_path / "beta_hopper_amf")
     assert best["index"] == 1 and best["final_return"] == 255.0
-    table = report.sweep_table(["beta_hopper_amf"], tmp_path)
+    table = report_beta.sweep_table(["beta_hopper_amf"], tmp_path)
     assert "seeds 100–104" in table and "0–9" in table
     rows = [line for line in table.splitlines() if line.startswith("| `beta_hopper_amf`")]
     assert len(rows) == 3
-    assert "**0.05**" in rows[1] and "**255 ± 5**" in rows[1] and "**" not in rows[0] + rows[2]
-    # the last rows' forward velocity and time-limit fraction, mean ± σ over the two seeds
-    assert rows[2].endswith("| 1.50 ± 0.50 | 0.50 ± 0.00 | finished |")
+    assert "**0.05**" in rows[1] and "**255 ± 7**" in rows[1] and "**" not in rows[0] + rows[2]
+    # the last rows' forward velocity and time-limit fraction, mean ± sample σ over the two seeds
+    assert rows[2].endswith("| 1.50 ± 0.71 | 0.50 ± 0.00 | finished |")
     variants[2]["status"] = "stopped at iteration 1"
     (tmp_path / "beta_hopper_amf" / "sweep.json").write_text(json.dumps({"variants": variants}))
     with pytest.raises(ValueError, match="variant 2"):
