@@ -10,6 +10,7 @@ Public API:
 
 import importlib
 import os
+import typing
 
 # XLA:CPU's default copy insertion copies the replay buffers twice per iteration (the model
 # phase samples them and the rollout writes them in one program); its region analysis does not:
@@ -46,9 +47,11 @@ def _jaxlib_version() -> str:
 if (_flags := xla_flags_with_defaults(os.environ, _jaxlib_version())) is not None:
     os.environ["XLA_FLAGS"] = _flags
 
-from amf_jax.config import TrainConfig  # noqa: E402  (after the flag: a module may make arrays)
-from amf_jax.meta import MetaBatch, MetaSpec, PolicyState, meta_objective  # noqa: E402
-from amf_jax.trainer import make_trainer  # noqa: E402
+if typing.TYPE_CHECKING:  # for type checkers; at run time the names come from __getattr__
+    from amf_jax.compose import load_config
+    from amf_jax.config import TrainConfig
+    from amf_jax.meta import MetaBatch, MetaSpec, PolicyState, meta_objective
+    from amf_jax.trainer import make_trainer
 
 __version__ = "0.1.0"
 __all__ = [
@@ -62,11 +65,26 @@ __all__ = [
     "train",
 ]
 
+# Where each public name lives. They are imported on first use, so that a JAX-free module
+# (`amf_jax.config`, `amf_jax.compose`, `amf_jax.variants`) imports without JAX.
+_HOMES = {
+    "MetaBatch": "amf_jax.meta",
+    "MetaSpec": "amf_jax.meta",
+    "PolicyState": "amf_jax.meta",
+    "meta_objective": "amf_jax.meta",
+    "TrainConfig": "amf_jax.config",
+    "load_config": "amf_jax.compose",
+    "make_trainer": "amf_jax.trainer",
+}
+
 
 def __getattr__(name: str):
-    # Lazy, so that `python -m amf_jax.train` does not import its own module twice.
-    if name == "train":
+    if name == "train":  # the module, which is callable (and `python -m amf_jax.train`)
         return importlib.import_module("amf_jax.train")
-    if name == "load_config":
-        return importlib.import_module("amf_jax.train").load_config
+    if name in _HOMES:
+        return getattr(importlib.import_module(_HOMES[name]), name)
     raise AttributeError(f"module 'amf_jax' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

@@ -220,13 +220,10 @@ def config_diff(saved: dict, now: dict, prefix: str = "") -> list[str]:
 
 
 def check_resume(cfg: config_lib.TrainConfig) -> config_lib.TrainConfig:
-    """Check the host-loop keys; for `resume=RUN_DIR`, refuse (ConfigError naming the keys)
-    unless the config equals the run's `config.yaml` up to the host-loop keys. The run
-    directory becomes RUN_DIR."""
-    if not cfg.checkpoint_minutes >= 0:
-        raise config_lib.ConfigError(
-            "checkpoint_minutes", f"must be >= 0, got {cfg.checkpoint_minutes}"
-        )
+    """`config.validate` the config; for `resume=RUN_DIR`, refuse (ConfigError naming the keys)
+    unless it equals the run's `config.yaml` up to the host-loop keys. The run directory
+    becomes RUN_DIR."""
+    config_lib.validate(cfg)
     if not cfg.resume:
         return cfg
     run_dir = Path(cfg.resume)

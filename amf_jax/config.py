@@ -1,6 +1,9 @@
-"""Frozen config schemas and their validation. Hydra YAML becomes these once, in `train.py`.
+"""Frozen config schemas and their checks. Hydra YAML becomes these once, in `amf_jax.compose`.
 
 Every hyperparameter of the paper's App. D is a field here with the paper's value as default.
+`validate` is the one place a config's values are checked (ConfigError naming the key); the
+library functions take a validated config's values as given. It imports no JAX, so scripts
+can read and check configs without it.
 """
 
 import dataclasses
@@ -8,8 +11,6 @@ import difflib
 import types
 import typing
 from typing import Any
-
-from amf_jax import dynamics, envs, meta
 
 METHODS = (
     "amf",
@@ -24,6 +25,13 @@ METHODS = (
     "surprise",
 )
 FUSIONS = ("alpha", "min", "mean", "max", "fixed")
+# The paper's six, by their names in brax's registry; TEST_ENVS: envs.ToyEnv, for tests.
+ENV_NAMES = ("hopper", "walker2d", "ant", "halfcheetah", "humanoid", "inverted_pendulum")
+TEST_ENVS = ("toy",)
+SCHEDULES = ("phase", "step")  # method.model.schedule (model_update.update)
+INITS = ("orthogonal", "glorot")  # method.model.init (dynamics.init)
+LINE_SEARCHES = ("auto", "parallel", "sequential")  # method.model.line_search (trust_region)
+NORMALIZERS = ("differentiate", "hold")  # method.meta_normalizer (meta.MetaSpec)
 
 
 class ConfigError(ValueError):
@@ -63,6 +71,32 @@ class PPOConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class DynamicsConfig:
+    """Static configuration of the dynamics ensemble and its model phase (App. D)."""
+
+    num_models: int = 2  # K
+    hidden: tuple[int, ...] = (64, 64)
+    kappa: float = 1e-3  # trust region: E[KL(P_new||P_old)] <= kappa
+    c_reg: float = 0.01  # L2 coefficient on all of a model's parameters (eq. 10)
+    cg_iters: int = 10
+    cg_damping: float = 0.01
+    backtrack_iters: int = 10
+    backtrack_ratio: float = 0.5
+    accept_ratio: float = 1.5  # accept when KL <= accept_ratio * kappa and objective improved
+    batch_size: int = 2048  # L': each model's own batch D'_i from the replay buffer
+    minibatch_size: int = 64  # L'_mini
+    epochs: int = 4  # N'
+    optimizer: str = "trust_region"  # or "adam" (an option for speed, never the default)
+    adam_lr: float = 1e-3
+    schedule: str = "phase"  # "phase": others and q held at l-1 for the phase | "step"
+    init: str = "orthogonal"  # "orthogonal" (hidden sqrt(2), output out_init_scale) | "glorot"
+    out_init_scale: float = 0.01
+    # Speed options of the trust-region step (trust_region_step's docstring):
+    line_search: str = "auto"  # "parallel" (all candidates at once) | "sequential" | "auto"
+    fisher_every: int = 1  # Fisher-vector products on every n-th sample (authors' code: 5)
+
+
+@dataclasses.dataclass(frozen=True)
 class MethodConfig:
     name: str = "amf"
     num_models: int = 2
@@ -76,7 +110,7 @@ class MethodConfig:
     center: float = 0.0  # c: eq. 16's numerator f - c * mean f (1: the bonus has batch mean 0)
     ensemble_weight: float = 1.0  # w: r^j = w (log q_j - log gamma_j) + learning progress
     model_target: str = "next"
-    model: dynamics.DynamicsConfig = dataclasses.field(default_factory=dynamics.DynamicsConfig)
+    model: DynamicsConfig = dataclasses.field(default_factory=DynamicsConfig)
     # Baselines (amf_jax/intrinsic/, configs/method/*.yaml say which method reads what).
     meta_lr: float | None = None  # meta-parameter Adam lr; None -> env.alpha_lr
     ext_coef: float = 1.0  # r_total = ext_coef * r_ext + env.beta * r_int (LIRPG module)
@@ -102,12 +136,12 @@ class TrainConfig:
     replay_capacity: int = 1_100_000
     warmup_batches: int = 40
     log_every: int = 5
-    # Host-loop keys (train.py): they change how a run is kept and shown, not what it computes,
-    # so a resume may change them (HOST_KEYS).
+    # Host-loop keys (amf_jax.runner): they change how a run is kept and shown, not what it
+    # computes, so a resume may change them (HOST_KEYS).
     resume: str = ""  # a run directory to continue from its latest checkpoint
     overwrite: bool = False  # a fresh run may replace the run that run_dir holds
     checkpoint_every: int = 1  # chunks between checkpoints (one is also written at the end)
-    checkpoint_minutes: float = 5.0  # and wall-clock minutes between them (train.py)
+    checkpoint_minutes: float = 5.0  # and wall-clock minutes between them
     keep_checkpoints: int = 3
     progress: str = "auto"  # auto (bar on a terminal, else lines) | bar | lines | off
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
@@ -140,31 +174,34 @@ def _positive(key: str, value: Any) -> None:
         raise ConfigError(key, f"must be > 0, got {value}")
 
 
+def _at_least(key: str, value: Any, low: int) -> None:
+    if not value >= low:
+        raise ConfigError(key, f"must be >= {low}, got {value}")
+
+
 def _choice(key: str, value: Any, allowed: tuple) -> None:
     if value not in allowed:
         raise ConfigError(key, f"unknown value {value!r}; allowed: {', '.join(allowed)}")
 
 
 def validate(cfg: TrainConfig) -> TrainConfig:
-    """Check every value the trainer relies on; raise ConfigError naming the key."""
-    _choice("env.name", cfg.env.name, envs.ENV_NAMES + envs.TEST_ENVS)
-    _choice("method.name", cfg.method.name, METHODS)
-    _choice("method.fusion", cfg.method.fusion, FUSIONS)
-    _choice("method.meta_inner", cfg.method.meta_inner, ("adam", "sgd"))
-    _choice("method.model_target", cfg.method.model_target, ("next", "delta"))
-    _choice("method.model.optimizer", cfg.method.model.optimizer, ("trust_region", "adam"))
-    _choice("method.model.schedule", cfg.method.model.schedule, dynamics.SCHEDULES)
-    _choice("method.model.init", cfg.method.model.init, dynamics.INITS)
-    _choice("method.meta_normalizer", cfg.method.meta_normalizer, meta.NORMALIZERS)
-    _positive("method.meta_eps", cfg.method.meta_eps)
-    if cfg.method.meta_clip < 0:
-        raise ConfigError("method.meta_clip", f"must be >= 0, got {cfg.method.meta_clip}")
-    _positive("method.model.out_init_scale", cfg.method.model.out_init_scale)
-    for key in ("center", "ensemble_weight"):
-        value = getattr(cfg.method, key)
-        if not 0.0 <= value <= 1.0:
-            raise ConfigError(f"method.{key}", f"must be in [0, 1], got {value}")
-    _choice("progress", cfg.progress, ("auto", "bar", "lines", "off"))
+    """Check every value the trainer and the host loop rely on; raise ConfigError naming the
+    key. Returns `cfg`.
+
+    Every check of a config's values is here and runs on the concrete config, before
+    anything is traced: `from_dict` (so `compose.load_config`), `compose.check_resume` and
+    `trainer.make_trainer` call it. A sweep checks each variant here, then builds its
+    trainers from a config whose swept floats are tracers (`make_trainer(validated=True)`).
+    """
+    _check_run(cfg)
+    _check_env(cfg.env, cfg.method.name)
+    _check_ppo(cfg)
+    _check_method(cfg.method)
+    _check_model(cfg.method.model)
+    return cfg
+
+
+def _check_run(cfg: TrainConfig) -> None:
     for key in (
         "num_seeds",
         "num_devices",
@@ -176,38 +213,35 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "checkpoint_every",
     ):
         _positive(key, getattr(cfg, key))
+    _choice("progress", cfg.progress, ("auto", "bar", "lines", "off"))
     if cfg.keep_checkpoints < 0:
         raise ConfigError(
             "keep_checkpoints", f"must be >= 0 (0: none written), got {cfg.keep_checkpoints}"
         )
-    for key in ("episode_length",):
-        _positive(f"env.{key}", getattr(cfg.env, key))
+    _at_least("checkpoint_minutes", cfg.checkpoint_minutes, 0)
     if cfg.num_envs % cfg.num_devices:
         raise ConfigError(
             "num_devices", f"{cfg.num_devices} does not divide num_envs = {cfg.num_envs}"
         )
-    if cfg.env.delay < 0:
-        raise ConfigError("env.delay", f"must be >= 0, got {cfg.env.delay}")
-    if cfg.warmup_batches < 0:
-        raise ConfigError("warmup_batches", f"must be >= 0, got {cfg.warmup_batches}")
-    if cfg.method.name != "ppo":
-        _positive("env.beta", cfg.env.beta)
-        _positive("env.alpha_lr", cfg.env.alpha_lr)
-    _choice("method.activation", cfg.method.activation, ("tanh", "linear"))
-    if cfg.method.meta_lr is not None:
-        _positive("method.meta_lr", cfg.method.meta_lr)
-    if cfg.method.ext_coef < 0:
-        raise ConfigError("method.ext_coef", f"must be >= 0, got {cfg.method.ext_coef}")
-    for key in ("feature_size", "hash_bits", "hash_tables", "hash_buckets"):
-        _positive(f"method.{key}", getattr(cfg.method, key))
-    if cfg.method.hash_buckets * cfg.method.hash_bits >= 2**31:
+    _at_least("warmup_batches", cfg.warmup_batches, 0)
+    if cfg.replay_capacity < cfg.batch_size:
         raise ConfigError(
-            "method.hash_buckets",
-            f"hash_buckets * hash_bits = {cfg.method.hash_buckets} * {cfg.method.hash_bits} "
-            "must be < 2**31 (int32 bucket arithmetic)",
+            "replay_capacity",
+            f"{cfg.replay_capacity} is smaller than one batch ({cfg.batch_size})",
         )
-    if cfg.method.num_models < 1:
-        raise ConfigError("method.num_models", f"must be >= 1, got {cfg.method.num_models}")
+
+
+def _check_env(env: EnvConfig, method: str) -> None:
+    _choice("env.name", env.name, ENV_NAMES + TEST_ENVS)
+    for key in ("episode_length", "solver_iterations", "ls_iterations"):
+        _positive(f"env.{key}", getattr(env, key))
+    _at_least("env.delay", env.delay, 0)
+    if method != "ppo":
+        _positive("env.beta", env.beta)
+        _positive("env.alpha_lr", env.alpha_lr)
+
+
+def _check_ppo(cfg: TrainConfig) -> None:
     for key in ("epochs", "minibatch_size", "policy_lr", "ext_value_lr", "gamma"):
         _positive(f"ppo.{key}", getattr(cfg.ppo, key))
     if cfg.batch_size % cfg.ppo.minibatch_size:
@@ -216,7 +250,40 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             f"{cfg.ppo.minibatch_size} does not divide the batch num_envs*unroll_length = "
             f"{cfg.num_envs}*{cfg.unroll_length} = {cfg.batch_size}",
         )
-    m = cfg.method.model
+
+
+def _check_method(m: MethodConfig) -> None:
+    _choice("method.name", m.name, METHODS)
+    _choice("method.fusion", m.fusion, FUSIONS)
+    _choice("method.meta_inner", m.meta_inner, ("adam", "sgd"))
+    _choice("method.model_target", m.model_target, ("next", "delta"))
+    _choice("method.meta_normalizer", m.meta_normalizer, NORMALIZERS)
+    _choice("method.activation", m.activation, ("tanh", "linear"))
+    _positive("method.meta_eps", m.meta_eps)
+    _at_least("method.meta_clip", m.meta_clip, 0)
+    for key in ("center", "ensemble_weight"):
+        value = getattr(m, key)
+        if not 0.0 <= value <= 1.0:
+            raise ConfigError(f"method.{key}", f"must be in [0, 1], got {value}")
+    if m.meta_lr is not None:
+        _positive("method.meta_lr", m.meta_lr)
+    _at_least("method.ext_coef", m.ext_coef, 0)
+    for key in ("feature_size", "hash_bits", "hash_tables", "hash_buckets"):
+        _positive(f"method.{key}", getattr(m, key))
+    if m.hash_buckets * m.hash_bits >= 2**31:
+        raise ConfigError(
+            "method.hash_buckets",
+            f"hash_buckets * hash_bits = {m.hash_buckets} * {m.hash_bits} "
+            "must be < 2**31 (int32 bucket arithmetic)",
+        )
+    _at_least("method.num_models", m.num_models, 1)  # K; the methods copy it to model.num_models
+
+
+def _check_model(m: DynamicsConfig) -> None:
+    _choice("method.model.optimizer", m.optimizer, ("trust_region", "adam"))
+    _choice("method.model.schedule", m.schedule, SCHEDULES)
+    _choice("method.model.init", m.init, INITS)
+    _positive("method.model.out_init_scale", m.out_init_scale)
     for key in ("batch_size", "minibatch_size", "epochs", "kappa"):
         _positive(f"method.model.{key}", getattr(m, key))
     if m.batch_size % m.minibatch_size:
@@ -224,12 +291,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             "method.model.minibatch_size",
             f"{m.minibatch_size} does not divide method.model.batch_size = {m.batch_size}",
         )
-    if cfg.replay_capacity < cfg.batch_size:
-        raise ConfigError(
-            "replay_capacity",
-            f"{cfg.replay_capacity} is smaller than one batch ({cfg.batch_size})",
-        )
-    return cfg
+    if m.optimizer == "trust_region":
+        for key in ("cg_iters", "backtrack_iters", "fisher_every"):
+            _at_least(f"method.model.{key}", getattr(m, key), 1)
+        _choice("method.model.line_search", m.line_search, LINE_SEARCHES)
 
 
 def key_paths(cls=None, prefix: str = "") -> list[str]:

@@ -6,46 +6,17 @@ already-normalised input x = [s; a], and a free log-std vector initialised to 0 
 App. D). The K models are one base network whose init and apply are vmapped over a leading
 member axis: every leaf of :class:`EnsembleParams` has a leading K axis, and the math below is
 written for one model and batched with `vmap`. The model phase that trains them is
-:mod:`amf_jax.model_update`; one model's constrained step is :mod:`amf_jax.trust_region`.
+:mod:`amf_jax.model_update`; one model's constrained step is :mod:`amf_jax.trust_region`;
+their configuration is `config.DynamicsConfig`.
 """
 
-import dataclasses
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from amf_jax import config as config_lib
 from amf_jax import networks
-
-_OPTIMIZERS = ("trust_region", "adam")
-SCHEDULES = ("phase", "step")
-INITS = ("orthogonal", "glorot")
-
-
-@dataclasses.dataclass(frozen=True)
-class DynamicsConfig:
-    """Static configuration of the dynamics ensemble and its model phase (App. D)."""
-
-    num_models: int = 2  # K
-    hidden: tuple[int, ...] = (64, 64)
-    kappa: float = 1e-3  # trust region: E[KL(P_new||P_old)] <= kappa
-    c_reg: float = 0.01  # L2 coefficient on all of a model's parameters (eq. 10)
-    cg_iters: int = 10
-    cg_damping: float = 0.01
-    backtrack_iters: int = 10
-    backtrack_ratio: float = 0.5
-    accept_ratio: float = 1.5  # accept when KL <= accept_ratio * kappa and objective improved
-    batch_size: int = 2048  # L': each model's own batch D'_i from the replay buffer
-    minibatch_size: int = 64  # L'_mini
-    epochs: int = 4  # N'
-    optimizer: str = "trust_region"  # or "adam" (an option for speed, never the default)
-    adam_lr: float = 1e-3
-    schedule: str = "phase"  # "phase": others and q held at l-1 for the phase | "step"
-    init: str = "orthogonal"  # "orthogonal" (hidden sqrt(2), output out_init_scale) | "glorot"
-    out_init_scale: float = 0.01
-    # Speed options of the trust-region step (trust_region_step's docstring):
-    line_search: str = "auto"  # "parallel" (all candidates at once) | "sequential" | "auto"
-    fisher_every: int = 1  # Fisher-vector products on every n-th sample (authors' code: 5)
 
 
 class EnsembleParams(NamedTuple):
@@ -60,33 +31,9 @@ class EnsembleParams(NamedTuple):
     log_std: jax.Array
 
 
-def validate(cfg: DynamicsConfig) -> None:
-    """Raises ValueError, with the numbers, if `cfg` cannot run."""
-    if cfg.num_models < 1:
-        raise ValueError(f"num_models must be >= 1, got {cfg.num_models}")
-    if cfg.minibatch_size < 1 or cfg.batch_size % cfg.minibatch_size != 0:
-        raise ValueError(
-            f"batch_size ({cfg.batch_size}) must be a positive multiple of minibatch_size "
-            f"({cfg.minibatch_size})"
-        )
-    if cfg.epochs < 1:
-        raise ValueError(f"epochs must be >= 1, got {cfg.epochs}")
-    # A tracer is a value swept by amf_jax.sweep, checked concretely before it was traced.
-    if not isinstance(cfg.kappa, jax.core.Tracer) and not cfg.kappa > 0:
-        raise ValueError(f"kappa must be > 0, got {cfg.kappa}")
-    if cfg.optimizer not in _OPTIMIZERS:
-        raise ValueError(f"optimizer must be one of {_OPTIMIZERS}, got {cfg.optimizer!r}")
-    if cfg.schedule not in SCHEDULES:
-        raise ValueError(f"schedule must be one of {SCHEDULES}, got {cfg.schedule!r}")
-    if cfg.init not in INITS:
-        raise ValueError(f"init must be one of {INITS}, got {cfg.init!r}")
-    if cfg.optimizer == "trust_region" and (cfg.cg_iters < 1 or cfg.backtrack_iters < 1):
-        raise ValueError(
-            f"cg_iters ({cfg.cg_iters}) and backtrack_iters ({cfg.backtrack_iters}) must be >= 1"
-        )
-
-
-def _init_member(key: jax.Array, sizes: tuple[int, ...], cfg: DynamicsConfig) -> EnsembleParams:
+def _init_member(
+    key: jax.Array, sizes: tuple[int, ...], cfg: config_lib.DynamicsConfig
+) -> EnsembleParams:
     """One model's parameters; sizes = (in, *hidden, out)."""
     n_layers = len(sizes) - 1
     inits = None  # networks.mlp_init's default: Glorot-uniform
@@ -100,19 +47,20 @@ def _init_member(key: jax.Array, sizes: tuple[int, ...], cfg: DynamicsConfig) ->
     return EnsembleParams(mlp=mlp, log_std=jnp.zeros((sizes[-1],)))
 
 
-def init(key: jax.Array, in_size: int, out_size: int, cfg: DynamicsConfig) -> EnsembleParams:
+def init(
+    key: jax.Array, in_size: int, out_size: int, cfg: config_lib.DynamicsConfig
+) -> EnsembleParams:
     """K independently initialised models, stacked on a leading K axis.
 
     Args:
       key: PRNG key; split into one key per model.
       in_size: I, size of the (normalised) input [s; a].
       out_size: O, size of the target.
-      cfg: the ensemble's configuration (num_models, hidden).
+      cfg: the ensemble's configuration (num_models, hidden), checked by `config.validate`.
 
     Returns:
       EnsembleParams with mlp leaves [K, ...] and log_std [K, O] = 0.
     """
-    validate(cfg)
     sizes = (in_size, *cfg.hidden, out_size)
     keys = jax.random.split(key, cfg.num_models)
     return jax.vmap(lambda k: _init_member(k, sizes, cfg))(keys)

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from amf_jax import config as config_lib
 from amf_jax import networks
 
 
@@ -48,17 +49,6 @@ def _quiet_brax_import():
 
 brax_envs, Env, State, Wrapper = _quiet_brax_import()
 
-# Our names -> brax registry names (``brax.envs._envs``).
-_BRAX_NAMES = {
-    "hopper": "hopper",
-    "walker2d": "walker2d",
-    "ant": "ant",
-    "halfcheetah": "halfcheetah",
-    "humanoid": "humanoid",
-    "inverted_pendulum": "inverted_pendulum",
-}
-ENV_NAMES = tuple(_BRAX_NAMES)  # the paper's six
-TEST_ENVS = ("toy",)  # ToyEnv: no physics, for tests of the trainer's logic
 RESET_POOL = 4  # fresh reset states per env and iteration
 
 
@@ -308,7 +298,8 @@ def make_env(
     """Builds one delayed-reward MJX environment (unbatched; vmap its reset and step).
 
     Args:
-      name: one of ``ENV_NAMES``, or ``"toy"`` (``ToyEnv``, for tests).
+      name: one of ``config.ENV_NAMES`` (brax's registry names), or ``"toy"`` (``ToyEnv``,
+        for tests).
       delay: Δ, steps between reward releases; 0 gives the dense reward.
       episode_length: time limit T in env steps (truncation at step T).
       solver_iterations: MJX Newton solver iterations (``opt.iterations``).
@@ -323,8 +314,8 @@ def make_env(
       ValueError: unknown name, ``delay < 0``, ``episode_length < 1`` or solver
         iterations < 1.
     """
-    if name not in _BRAX_NAMES and name not in TEST_ENVS:
-        valid = ", ".join(ENV_NAMES + TEST_ENVS)
+    if name not in config_lib.ENV_NAMES + config_lib.TEST_ENVS:
+        valid = ", ".join(config_lib.ENV_NAMES + config_lib.TEST_ENVS)
         raise ValueError(f"unknown env {name!r}; valid names: {valid}")
     if delay < 0:
         raise ValueError(f"delay must be >= 0, got {delay}")
@@ -340,7 +331,7 @@ def make_env(
     else:
         with warnings.catch_warnings():  # brax's "not actively being maintained", on every load
             warnings.filterwarnings("ignore", message=".*not actively being maintained")
-            env = brax_envs.get_environment(_BRAX_NAMES[name], backend="mjx")
+            env = brax_envs.get_environment(name, backend="mjx")
         # The MJX pipeline reads ``env.sys`` at trace time, so the jitted step uses these.
         env.sys = env.sys.tree_replace(
             {"opt.iterations": solver_iterations, "opt.ls_iterations": ls_iterations}

@@ -67,6 +67,8 @@ class MetaSpec:
     |mean f| > 1 the meta-gradient still sees the bonus's level, not only its shape.
     center = c ∈ [0, 1] (`method.center`, beyond the paper; 0 is eq. 16): the numerator is
     f − c·mean f, its mean differentiated under either normalizer (`normalize_intrinsic`).
+    The trainer builds it from a config that `config.validate` checked (inner, normalizer:
+    method.meta_inner, method.meta_normalizer); a spec built by hand is taken as given.
     """
 
     policy_apply: Callable
@@ -83,9 +85,6 @@ class MetaSpec:
     inner_lr: float = 3e-4
     normalizer: str = "differentiate"  # the trainer passes method.meta_normalizer (default hold)
     center: float = 0.0  # the trainer passes method.center (default 0: eq. 16 as published)
-
-
-NORMALIZERS = ("differentiate", "hold")
 
 
 def normalize_intrinsic(f: jax.Array, hold: bool = False, center: Any = 0.0) -> jax.Array:
@@ -112,8 +111,6 @@ def normalized(f: jax.Array, spec: MetaSpec) -> jax.Array:
     """The fused reward f [T, E] after eq. 16 as `spec` says (normalize, normalizer, center)."""
     if not spec.normalize:
         return f
-    if spec.normalizer not in NORMALIZERS:
-        raise ValueError(f"normalizer must be one of {NORMALIZERS}, got {spec.normalizer!r}")
     return normalize_intrinsic(f, hold=spec.normalizer == "hold", center=spec.center)
 
 
@@ -184,13 +181,11 @@ def inner_step(
         )[0]
 
     grads = jax.grad(loss)(policy.params)
-    if spec.inner == "adam":
+    if spec.inner == "sgd":
+        updates = jax.tree.map(lambda g: -spec.inner_lr * g, grads)
+    else:  # "adam"
         opt_state = _floor_second_moments(policy.opt_state, grads)
         updates, _ = spec.policy_tx.update(grads, opt_state, policy.params)
-    elif spec.inner == "sgd":
-        updates = jax.tree.map(lambda g: -spec.inner_lr * g, grads)
-    else:
-        raise ValueError(f"inner must be 'adam' or 'sgd', got {spec.inner!r}")
     return optax.apply_updates(policy.params, updates)
 
 

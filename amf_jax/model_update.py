@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import optax
 
 from amf_jax import arrays, dynamics, trust_region
+from amf_jax import config as config_lib
 
 _LOG_Q_FLOOR = -69.0  # log(1e-30)
 
@@ -102,7 +103,7 @@ def em_phase(
     return jax.lax.scan(step, q, idx)[0]
 
 
-def _minibatch_indices(key: jax.Array, cfg: dynamics.DynamicsConfig) -> jax.Array:
+def _minibatch_indices(key: jax.Array, cfg: config_lib.DynamicsConfig) -> jax.Array:
     """Shuffled minibatch indices, one permutation per model and epoch. -> [S, K, M].
 
     Not `ppo.minibatch_indices` vmapped over K: that splits the key in another order and
@@ -115,7 +116,7 @@ def _minibatch_indices(key: jax.Array, cfg: dynamics.DynamicsConfig) -> jax.Arra
     return idx.reshape(cfg.epochs * (n // m), k, m)
 
 
-def _model_steps(params, q, x, y, idx, cfg: dynamics.DynamicsConfig):
+def _model_steps(params, q, x, y, idx, cfg: config_lib.DynamicsConfig):
     """The scan of model steps of one phase. idx [S, K, M]. -> (params, q, infos).
 
     ``schedule="phase"``: the others and q are those of the phase's start for every step, q is
@@ -153,7 +154,7 @@ def update(
     x: jax.Array,
     y: jax.Array,
     key: jax.Array,
-    cfg: dynamics.DynamicsConfig,
+    cfg: config_lib.DynamicsConfig,
     em_batch: tuple[jax.Array, jax.Array] | None = None,
 ) -> tuple[dynamics.EnsembleParams, jax.Array, dict[str, jax.Array]]:
     """The model phase of one PPO iteration (Alg. 1 line 8; eq. 10–11).
@@ -172,7 +173,7 @@ def update(
       x: [K, N, I] model i's batch D'_i of normalised inputs in row i (N = cfg.batch_size).
       y: [K, N, O] the matching targets.
       key: PRNG key for the shuffles.
-      cfg: the configuration (validated here).
+      cfg: the configuration, checked by `config.validate`.
       em_batch: (x [N, I], y [N, O]), the fresh batch of the EM step; required by
         ``schedule="phase"``, unused by ``"step"``.
 
@@ -184,8 +185,11 @@ def update(
       (mean negative mixture log-likelihood on the union of the K batches before and after
       the phase), "model/q" [K] and "model/param_norm_sq" [K] (‖φ_j‖² after the phase, every
       leaf, as in eq. 10's L_reg). All scalars except the [K] ones.
+
+    Raises:
+      ValueError: x is not [K, N, I], or em_batch is missing under ``schedule="phase"``
+        (checks of the arguments, made when traced; `cfg`'s values are taken as given).
     """
-    dynamics.validate(cfg)
     if x.shape[:2] != (cfg.num_models, cfg.batch_size):
         raise ValueError(
             f"x must be [K={cfg.num_models}, N={cfg.batch_size}, I], got shape {x.shape}"

@@ -32,7 +32,6 @@ from amf_jax import config as config_lib
 IGNORED = ("seed", "num_seeds", *config_lib.HOST_KEYS, "log_every", "num_devices")
 FINAL_ROWS = 5
 
-
 METRICS = "metrics.jsonl"
 # The committed runs (benchmarks/results) keep their metrics gzipped, to keep the tree small.
 METRICS_GZ = METRICS + ".gz"
@@ -161,8 +160,7 @@ def curve(
 
 
 def sample_std(y: np.ndarray, axis: int | None = None) -> np.ndarray:
-    """The sample standard deviation (ddof = 1) along `axis`, NaNs left out; 0 where only one
-    value is finite (a single seed has no spread to show), NaN where none is."""
+    """The sample σ (ddof = 1) along `axis`, NaNs left out; 0 for a single finite value."""
     y = np.asarray(y, dtype=float)
     n = np.sum(np.isfinite(y), axis=axis)
     with np.errstate(invalid="ignore"), _quiet():
@@ -369,14 +367,9 @@ def plot(run_dirs, out_dir: str | Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     groups = group_runs(expand(run_dirs))
     learns_alpha = [g for g in groups if _learns_alpha(g["config"])]
+    curves_png = out_dir / "learning_curves.png"
     paths = [
-        _band_plot(
-            plt,
-            groups,
-            "episode_return",
-            "return (last 100 episodes)",
-            out_dir / "learning_curves.png",
-        ),
+        _band_plot(plt, groups, "episode_return", "return (last 100 episodes)", curves_png),
         _band_plot(plt, learns_alpha, "amf/alpha", "α", out_dir / "alpha.png"),
         _k_plot(plt, groups, out_dir / "return_vs_k.png"),
         _grid_plot(plt, groups, BONUS_PANELS, out_dir / "bonus.png", per_seed=False),
@@ -386,12 +379,9 @@ def plot(run_dirs, out_dir: str | Path) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m amf_jax.plot", description=__doc__.split("\n")[0]
-    )
-    parser.add_argument(
-        "runs", nargs="+", help="run directories (config.yaml + metrics.jsonl) or sweep folders"
-    )
+    first_line = __doc__.partition("\n")[0]
+    parser = argparse.ArgumentParser(prog="python -m amf_jax.plot", description=first_line)
+    parser.add_argument("runs", nargs="+", help="run directories or sweep folders")
     parser.add_argument("--out", help="folder for the PNGs (default: the first one given)")
     args = parser.parse_args(argv)
     missing = [str(r) for r in expand(args.runs) if metrics_path(r) is None]

@@ -19,9 +19,9 @@ import yaml
 
 from amf_jax import checkpoint
 from amf_jax import config as config_lib
+from amf_jax import variants as variants_lib
 
 LOCK = "lock.pid"  # the pid of the process using the run directory
-SWEEP_FILE = "sweep.json"
 
 
 def _git_commit() -> str | None:
@@ -144,9 +144,9 @@ def holds(run_dir: Path) -> str | None:
     """What `run_dir` holds that a fresh start would replace ("a run at iteration 12", "a
     sweep of 4 variants"), or None: no directory, or one without rows or checkpoints (a start
     stopped while compiling leaves only config.yaml and run_info.json)."""
-    if (run_dir / SWEEP_FILE).is_file():
+    if (run_dir / variants_lib.SWEEP_FILE).is_file():
         try:
-            n = len(json.loads((run_dir / SWEEP_FILE).read_text())["variants"])
+            n = len(variants_lib.read(run_dir)["variants"])
         except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError):
             return "a sweep"
         return f"a sweep of {n} variants"

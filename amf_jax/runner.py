@@ -50,6 +50,17 @@ def chunk_size(done: int, total: int, warmup: int, log_every: int) -> int:
     return min(log_every, end - done)
 
 
+ROWS_AT_LEAST = 32  # rows of the smallest compiled chunk program
+
+
+def program_length(log_every: int, total: int) -> int:
+    """The `max_length` a run compiles its chunk program for: `log_every` rounded up to a
+    power of two and to at least ROWS_AT_LEAST, at most `total`. Chunks run n <= max_length
+    iterations of the same loop body, so runs that differ in `log_every` alone (a resume that
+    changes it, too) share one program, and its rows stay small beside an iteration's work."""
+    return min(total, max(ROWS_AT_LEAST, 1 << max(0, log_every - 1).bit_length()))
+
+
 def seeds_iteration(trainer: trainer_lib.Trainer):
     """`trainer.iteration` vmapped over seeds stacked on axis 0, as `num_seeds` runs them. The
     seeds share the iteration count, so the warm-up test is taken once, unbatched, from seed

@@ -349,7 +349,7 @@ def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_aft
     lanes_ = lanes.make_lanes(cfgs, [k.lstrip("+") for k in members[0]["values"]])
     host, done, purge = _start(lanes_, cfgs)
     total = lanes_.trainer.total_iterations
-    max_chunk = min(base.log_every, total)
+    max_chunk = runner.program_length(base.log_every, total)
     env_axis = 1 + (base.num_seeds > 1)  # [V, S, E] or [V, E]
     state = parallel.place(jax.device_put(host), base.num_devices, env_axis)
     del host

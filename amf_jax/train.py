@@ -37,9 +37,6 @@ from amf_jax import config as config_lib
 from amf_jax import trainer as trainer_lib
 
 load_config = compose.load_config  # the notebook's entry, `amf_jax.train.load_config`
-# The NaN guard's test hook (`python -m amf_jax.train` only): after the chunk ending at this
-# iteration is checkpointed, the policy parameters become NaN (`poison_after`).
-POISON_ENV = "AMF_JAX_TEST_POISON_AFTER"
 
 
 def _prepare_run_dir(cfg: config_lib.TrainConfig) -> Path:
@@ -56,17 +53,15 @@ def _prepare_run_dir(cfg: config_lib.TrainConfig) -> Path:
 def train(cfg: config_lib.TrainConfig, verbose: bool = True, after_chunk=None) -> dict:
     """Run a whole training on the host loop; returns the last logged row.
 
-    Writes into `cfg.run_dir`: `config.yaml` (the resolved config), `run_info.json` (package
-    version, git commit, devices), `metrics.jsonl` (one row per training iteration and seed),
-    TensorBoard events under `tb/`, and orbax checkpoints under `checkpoints/` (when due, at
-    the end and on a signal; none with keep_checkpoints=0). Chunks of `log_every` iterations
-    are calls of one compiled program; between them the host checks for NaN/Inf
-    (NonFiniteError, the chunk's rows logged, its state not saved) and SIGINT/SIGTERM (a
-    checkpoint, then runner.Interrupted). With `cfg.resume` the run continues from its newest
-    readable checkpoint, metrics.jsonl cut back to that iteration, so the rows equal those of
-    an uninterrupted run (but the wall-clock fields sps, compile_s). File problems raise
-    OSError, an unreadable checkpoint checkpoint.CheckpointError. after_chunk(state,
-    iteration) -> state runs after every chunk (a test hook: `poison_after`).
+    Writes into `cfg.run_dir` config.yaml, run_info.json, metrics.jsonl (a row per training
+    iteration and seed), TensorBoard events (`tb/`) and orbax checkpoints (`checkpoints/`; see
+    docs/runs.md). Between chunks of `log_every` iterations, calls of one compiled program,
+    the host checks for NaN/Inf (NonFiniteError: the chunk's rows logged, its state not
+    saved) and SIGINT/SIGTERM (a checkpoint, then runner.Interrupted). With `cfg.resume` the
+    run continues from its newest readable checkpoint, metrics.jsonl cut back to it, so the
+    rows equal an uninterrupted run's (but sps, compile_s). File problems raise OSError, an
+    unreadable checkpoint checkpoint.CheckpointError. after_chunk(state, iteration) -> state
+    runs after every chunk (a test hook: `poison_after`).
     """
     cfg = compose.check_resume(cfg)
     if not cfg.resume:
@@ -143,8 +138,9 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool, after_chun
             env_axis = 0 if cfg.num_seeds == 1 else 1
             state = parallel.place(jax.device_put(host), cfg.num_devices, env_axis)
             del host
-            program = runner.make_chunk_program(trainer, chunk)
-            step = runner.compile_chunks(program, state, cfg.num_devices, env_axis, chunk)
+            length = runner.program_length(cfg.log_every, total)
+            program = runner.make_chunk_program(trainer, length)
+            step = runner.compile_chunks(program, state, cfg.num_devices, env_axis, length)
             compile_s = time.perf_counter() - t0
         # Written once the programs are built, so a stop while compiling changes nothing.
         if resumed is None:  # a fresh run: nothing of an earlier run in this folder survives
@@ -387,10 +383,9 @@ sys.modules[__name__].__class__ = _CallableModule
 
 if __name__ == "__main__":
     os.environ.setdefault("XLA_FLAGS", "")
-    poison = os.environ.get(POISON_ENV)
     _AS_COMMAND = True
     try:
-        code = main(after_chunk=poison_after(int(poison)) if poison else None)
+        code = main()
     except KeyboardInterrupt:  # a second Ctrl-C after the run said how it ended
         code = 128 + signal.SIGINT
     # The run has said how it ended: a Ctrl-C from now on (the second of two) and, after a

@@ -2,7 +2,7 @@
 
 :func:`trust_region_step` is the TRPO step (conjugate gradient with Fisher-vector products of
 the KL, a full step to KL = κ, a backtracking line search); :func:`adam_step` is the Adam
-option of `DynamicsConfig.optimizer`, vmapped over the K models. Both report a
+option of `config.DynamicsConfig.optimizer`, vmapped over the K models. Both report a
 :class:`TrustRegionInfo` per model.
 """
 
@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
+from amf_jax import config as config_lib
 from amf_jax import dynamics
 
 
@@ -94,11 +95,8 @@ def _kl_fisher(params: dynamics.EnsembleParams, x: jax.Array, unravel):
     return fvp
 
 
-LINE_SEARCHES = ("auto", "parallel", "sequential")
-
-
 def _backtrack_parallel(
-    objective, kl, flat0, obj0, full_step, direction, cfg: dynamics.DynamicsConfig
+    objective, kl, flat0, obj0, full_step, direction, cfg: config_lib.DynamicsConfig
 ):
     """Every candidate flat0 + (r^n·full_step)·direction, n < backtrack_iters, at once (a
     vmap); the first acceptable one. -> (accepted [], params [P], kl [], objective [])."""
@@ -112,7 +110,7 @@ def _backtrack_parallel(
 
 
 def _backtrack_sequential(
-    objective, kl, flat0, obj0, full_step, direction, cfg: dynamics.DynamicsConfig
+    objective, kl, flat0, obj0, full_step, direction, cfg: config_lib.DynamicsConfig
 ):
     """The same search as :func:`_backtrack_parallel` as a `lax.while_loop` that stops at the
     first acceptable candidate: on a CPU that is one evaluation where the first is taken."""
@@ -140,7 +138,7 @@ def trust_region_step(
     y: jax.Array,
     log_q: jax.Array,
     log_others: jax.Array,
-    cfg: dynamics.DynamicsConfig,
+    cfg: config_lib.DynamicsConfig,
 ) -> tuple[dynamics.EnsembleParams, TrustRegionInfo]:
     """One TRPO step of one model on `dynamics.member_objective` under E KL(P_new‖P_old) ≤ κ.
 
@@ -160,16 +158,11 @@ def trust_region_step(
     Args:
       params: model i (no K axis); x [M, I], y [M, O]; log_q []; log_others [M].
       cfg: kappa, c_reg, cg_iters, cg_damping, backtrack_iters, backtrack_ratio, accept_ratio,
-        line_search, fisher_every.
+        line_search, fisher_every (checked by `config.validate`).
 
     Returns:
       (new model i, TrustRegionInfo).
     """
-    if cfg.line_search not in LINE_SEARCHES or cfg.fisher_every < 1:
-        raise ValueError(
-            f"line_search must be one of {LINE_SEARCHES} (got {cfg.line_search!r}) and "
-            f"fisher_every >= 1 (got {cfg.fisher_every})"
-        )
     flat0, unravel = ravel_pytree(params)
     old = jax.lax.stop_gradient(params)
     objective = lambda f: dynamics.member_objective(unravel(f), x, y, log_q, log_others, cfg.c_reg)
@@ -198,7 +191,7 @@ def trust_region_step(
     return unravel(jnp.where(accepted, new_flat, flat0)), info
 
 
-def adam_step(params, opt_state, x, y, log_q, log_others, cfg: dynamics.DynamicsConfig):
+def adam_step(params, opt_state, x, y, log_q, log_others, cfg: config_lib.DynamicsConfig):
     """One Adam step of every model on its own objective (the `optimizer="adam"` option).
 
     Args are those of :func:`trust_region_step` with a leading K axis, and the K models'

@@ -23,6 +23,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from amf_jax import config as config_lib
 from amf_jax import envs
 
 
@@ -116,7 +117,7 @@ class _Setting:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="hopper", choices=envs.ENV_NAMES)
+    parser.add_argument("--env", default="hopper", choices=config_lib.ENV_NAMES)
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--steps", type=int, default=128, help="scan length of one rollout")
     parser.add_argument("--repeats", type=int, default=5, help="timed rollouts per setting")

@@ -27,6 +27,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from amf_jax import config as config_lib
 from amf_jax import dynamics, model_update
 
 
@@ -50,7 +51,7 @@ def _parse() -> argparse.Namespace:
     return parser.parse_args()
 
 
-def _inputs(key, cfg: dynamics.DynamicsConfig, in_size: int, out_size: int):
+def _inputs(key, cfg: config_lib.DynamicsConfig, in_size: int, out_size: int):
     key_init, key_w, key_x, key_n = jax.random.split(key, 4)
     params = dynamics.init(key_init, in_size, out_size, cfg)
     w = jax.random.normal(key_w, (in_size, out_size)) / jnp.sqrt(in_size)
@@ -60,7 +61,7 @@ def _inputs(key, cfg: dynamics.DynamicsConfig, in_size: int, out_size: int):
     return params, q, x, y
 
 
-def _variant(base: dynamics.DynamicsConfig, name: str) -> dynamics.DynamicsConfig:
+def _variant(base: config_lib.DynamicsConfig, name: str) -> config_lib.DynamicsConfig:
     """`adam`, or `trust_region[:<line_search>][:fisher<n>]`."""
     optimizer, *options = name.split(":")
     cfg = dataclasses.replace(base, optimizer=optimizer)
@@ -72,7 +73,7 @@ def _variant(base: dynamics.DynamicsConfig, name: str) -> dynamics.DynamicsConfi
     return cfg
 
 
-def _bench(cfg: dynamics.DynamicsConfig, args: argparse.Namespace) -> dict:
+def _bench(cfg: config_lib.DynamicsConfig, args: argparse.Namespace) -> dict:
     def make(key):
         key_data, key_update = jax.random.split(key)
         params, q, x, y = _inputs(key_data, cfg, args.in_size, args.out_size)
@@ -131,7 +132,7 @@ def _bench(cfg: dynamics.DynamicsConfig, args: argparse.Namespace) -> dict:
 def main() -> None:
     args = _parse()
     device = jax.devices()[0]
-    base = dynamics.DynamicsConfig(
+    base = config_lib.DynamicsConfig(
         num_models=args.num_models,
         batch_size=args.batch_size,
         minibatch_size=args.minibatch_size,

@@ -35,6 +35,9 @@ import tarfile
 import time
 from pathlib import Path
 
+from amf_jax.config import HOST_KEYS  # config and variants import without JAX
+from amf_jax.variants import SWEEP_FILE
+
 
 def _merge(overrides, extra) -> list[str]:
     """`overrides` with each key that `extra` names replaced by extra's value."""
@@ -499,9 +502,6 @@ IMPORTED = ("config.yaml", "wall.json", "run_info.json", "metrics.jsonl")
 METRICS_GZ = "metrics.jsonl.gz"  # amf_jax.plot.METRICS_GZ (not imported: jax takes seconds)
 
 
-SWEEP_FILE = "sweep.json"  # amf_jax.variants.SWEEP_FILE
-
-
 def _thin(text: str, every: int) -> str:
     """metrics.jsonl with each seed's rows thinned to every `every`-th iteration, its first and
     last rows always kept."""
@@ -683,7 +683,6 @@ def _join_halves(files: list) -> list:
         for need in ("config.yaml", "wall.json", "metrics.jsonl"):
             if need not in a or need not in b:
                 raise ValueError(f"{whole}: a half without its {need}")
-        from amf_jax.config import HOST_KEYS  # only for halves: jax takes seconds to import
 
         ca, cb = yaml.safe_load(a["config.yaml"]), yaml.safe_load(b["config.yaml"])
         differ = sorted(

@@ -1,5 +1,6 @@
 """Configs: Table 1 / App. D values as printed, and one-line errors for bad values."""
 
+import dataclasses
 import subprocess
 import sys
 
@@ -113,3 +114,54 @@ def test_cli_bad_config_is_one_line_exit_2_no_traceback():
     assert "Traceback" not in proc.stderr
     for name in ("hopper", "walker2d", "ant", "halfcheetah", "humanoid", "inverted_pendulum"):
         assert name in lines[-1]
+
+
+def _with(cfg, key: str, value):
+    """`cfg` with the dotted `key` replaced by `value` (nested dataclasses.replace)."""
+    head, _, rest = key.partition(".")
+    new = _with(getattr(cfg, head), rest, value) if rest else value
+    return dataclasses.replace(cfg, **{head: new})
+
+
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("method.model.minibatch_size", 100, "100 does not divide method.model.batch_size = 2048"),
+        ("method.model.kappa", 0.0, "must be > 0, got 0.0"),
+        ("method.model.epochs", 0, "must be > 0, got 0"),
+        ("method.model.optimizer", "sgd", "unknown value 'sgd'; allowed: trust_region, adam"),
+        ("method.model.schedule", "epoch", "unknown value 'epoch'; allowed: phase, step"),
+        ("method.model.init", "xavier", "unknown value 'xavier'; allowed: orthogonal, glorot"),
+        ("method.model.cg_iters", 0, "must be >= 1, got 0"),
+        ("method.model.backtrack_iters", 0, "must be >= 1, got 0"),
+        ("method.model.fisher_every", 0, "must be >= 1, got 0"),
+        (
+            "method.model.line_search",
+            "fast",
+            "unknown value 'fast'; allowed: auto, parallel, sequential",
+        ),
+        (
+            "method.meta_normalizer",
+            "freeze",
+            "unknown value 'freeze'; allowed: differentiate, hold",
+        ),
+        ("method.meta_inner", "rmsprop", "unknown value 'rmsprop'; allowed: adam, sgd"),
+        ("checkpoint_minutes", -1.0, "must be >= 0, got -1.0"),
+        ("checkpoint_minutes", float("nan"), "must be >= 0, got nan"),
+        ("env.solver_iterations", 0, "must be > 0, got 0"),
+        ("env.ls_iterations", 0, "must be > 0, got 0"),
+    ],
+)
+def test_validate_is_where_each_value_is_checked(key, value, message):
+    """The checks the library functions leave to config.validate, in its one-line form."""
+    with pytest.raises(config_lib.ConfigError) as err:
+        config_lib.validate(_with(config_lib.TrainConfig(), key, value))
+    assert err.value.key == key and str(err.value) == f"{key}: {message}"
+
+
+def test_trust_region_options_are_checked_only_for_the_trust_region():
+    cfg = _with(config_lib.TrainConfig(), "method.model.optimizer", "adam")
+    for key, value in (("cg_iters", 0), ("backtrack_iters", 0), ("line_search", "fast")):
+        cfg = _with(cfg, f"method.model.{key}", value)
+    assert config_lib.validate(cfg) is cfg
+    assert config_lib.validate(config_lib.TrainConfig()) == config_lib.TrainConfig()

@@ -9,12 +9,13 @@ import pytest
 from jax.flatten_util import ravel_pytree
 from scipy import integrate, stats
 
+from amf_jax import config as config_lib
 from amf_jax import dynamics, model_update, trust_region
 
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
 
 I_SIZE, O_SIZE = 3, 2
-CFG = dynamics.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
+CFG = config_lib.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
 STEP_CFG = dataclasses.replace(CFG, schedule="step")
 update_jit = jax.jit(model_update.update, static_argnames="cfg")
 step_jit = jax.jit(trust_region.trust_region_step, static_argnames="cfg")
@@ -349,22 +350,6 @@ def test_jit_vmap_over_seeds_matches_single_runs_and_does_not_retrace():
             np.testing.assert_allclose(a, b[s], rtol=2e-4, atol=2e-5)
     # Fresh values of the same shapes reuse the compiled update.
     assert update_jit._cache_size() == max(size, 1)
-
-
-@pytest.mark.parametrize(
-    "change, message",
-    [
-        ({"batch_size": 100, "minibatch_size": 64}, "100"),
-        ({"num_models": 0}, "num_models"),
-        ({"kappa": 0.0}, "kappa"),
-        ({"optimizer": "sgd"}, "sgd"),
-        ({"schedule": "epoch"}, "schedule"),
-        ({"init": "xavier"}, "init"),
-    ],
-)
-def test_validate_rejects_bad_configs(change, message):
-    with pytest.raises(ValueError, match=message):
-        dynamics.validate(dataclasses.replace(CFG, **change))
 
 
 def test_update_rejects_wrong_batch_shape():

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from brax import envs as brax_envs
 
+from amf_jax import config as config_lib
 from amf_jax import envs
 
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
@@ -266,7 +267,7 @@ def test_refresh_reset_pool_gives_fresh_start_states(rollouts):
 def test_unknown_name_lists_valid_names():
     with pytest.raises(ValueError) as err:
         envs.make_env("hoper")
-    for name in envs.ENV_NAMES:
+    for name in config_lib.ENV_NAMES:
         assert name in str(err.value)
 
 
@@ -285,7 +286,7 @@ def test_solver_settings_are_applied():
     assert brax_like.unwrapped.sys.opt.ls_iterations == 50
 
 
-@pytest.mark.parametrize("name", envs.ENV_NAMES)
+@pytest.mark.parametrize("name", config_lib.ENV_NAMES)
 def test_sizes_match_brax(name):
     env = envs.make_env(name)
     ref = brax_envs.get_environment(name, backend="mjx")

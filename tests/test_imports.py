@@ -1,6 +1,9 @@
-"""The import graph of `amf_jax`'s modules has no cycle (read from the sources, not imported)."""
+"""The import graph of `amf_jax`'s modules has no cycle (read from the sources, not imported),
+and its config modules import without JAX."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "amf_jax"
@@ -93,3 +96,18 @@ def test_the_graph_sees_each_kind_of_import():
 def test_the_package_has_no_import_cycle():
     cycle = find_cycle(import_graph())
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_config_modules_import_without_jax():
+    """`amf_jax.config` and the modules built on it alone import no JAX: the package's
+    `__init__` imports its public names (make_trainer, meta_objective, ...) on first use."""
+    code = (
+        "import sys; import amf_jax.config, amf_jax.compose, amf_jax.variants; "
+        "jax = sorted(m for m in sys.modules if m == 'jax' or m.startswith('jax.')); "
+        "assert not jax, jax; "
+        "import amf_jax; assert amf_jax.TrainConfig is amf_jax.config.TrainConfig"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=PACKAGE.parent, capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr

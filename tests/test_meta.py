@@ -127,5 +127,3 @@ def test_normalizer_hold_stops_only_the_denominators_gradient(x64):
     g = lambda b, s: meta_problem.grad(jnp.asarray(alpha), policy, b, idx, s)  # noqa: E731
     assert float(g(shifted, hold)) != pytest.approx(float(g(shifted, spec)), rel=1e-3)
     np.testing.assert_allclose(float(g(batch, hold)), float(g(batch, spec)), rtol=1e-10)
-    with pytest.raises(ValueError, match="normalizer"):
-        meta.intrinsic_reward(alpha, batch, dataclasses.replace(spec, normalizer="freeze"))

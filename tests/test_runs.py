@@ -1,12 +1,15 @@
 """Runs that survive: real signals to real `python -m amf_jax.train` processes, resume, NaN guard.
 
-All runs but the num_seeds test's share one smoke config on the toy env (so one XLA compile,
-then the persistent cache in every subprocess): 2 warm-up + 20 training iterations of 128 env
-steps, chunks of 2 iterations. They no longer run Hopper's physics, which tests/test_envs.py
+All runs but the num_seeds test's share one smoke config on the toy env (one XLA compile, then
+the persistent cache): 2 warm-up + 20 training iterations of 128 env steps, chunks of 2
+iterations. The runs that get a signal are processes of their own (`_interrupt`); the others,
+and every resume, call the CLI's `train.main` in this process (`_cli`), which is the command
+but for the interpreter's start. They no longer run Hopper's physics, which tests/test_envs.py
 (the env wrappers), tests/test_methods.py (each method family's iteration) and
 tests/test_install.py (a CLI training run) cover.
 """
 
+import contextlib
 import io
 import json
 import os
@@ -50,14 +53,13 @@ def _env() -> dict:
     }
 
 
-def _cli(*args, env=None, timeout=600) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "amf_jax.train", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env or _env(),
-    )
+def _cli(*args, after_chunk=None) -> subprocess.CompletedProcess:
+    """`python -m amf_jax.train ARGS` run in this process (`train.main`): its exit code and
+    what it printed. What needs a process of its own (signals) goes through `_interrupt`."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = train_mod.main(list(args), after_chunk=after_chunk)
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def _rows(run_dir) -> list[dict]:
@@ -220,8 +222,9 @@ def test_keep_checkpoints_0_writes_the_same_rows_and_no_checkpoint(reference, tm
 
 @pytest.mark.slow
 def test_chunks_of_another_length_write_the_same_rows(reference, tmp_path):
-    # log_every=19: chunks of 2 (the warm-up), 19 and a last one of 1, one compiled program
-    # for all sizes, against the reference's 11 chunks of 2: the same rows, bit for bit.
+    # log_every=19: chunks of 2 (the warm-up), 19 and a last one of 1, against the
+    # reference's 11 chunks of 2: the same rows, bit for bit. Both runs compile their chunk
+    # program for runner.program_length(...) = 22 rows, so this run loads the reference's.
     run_dir = tmp_path / "run"
     proc = _cli(*ARGS, "log_every=19", "progress=lines", f"run_dir={run_dir}")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -252,7 +255,7 @@ def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(reference, tmp
 
 @pytest.mark.slow
 def test_resume_with_a_different_config_refuses_naming_the_keys(reference):
-    proc = _cli(*ARGS, "ppo.clip=0.3", "seed=1", f"resume={reference}", timeout=300)
+    proc = _cli(*ARGS, "ppo.clip=0.3", "seed=1", f"resume={reference}")
     assert proc.returncode == 2
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("amf_jax.train: bad config: resume: ")
@@ -273,8 +276,7 @@ def test_nan_stops_the_run_naming_the_quantity_and_keeps_the_last_good_checkpoin
     reference, tmp_path, like
 ):
     run_dir = tmp_path / "run"
-    env = {**_env(), train_mod.POISON_ENV: "10"}
-    proc = _cli(*ARGS, f"run_dir={run_dir}", env=env)
+    proc = _cli(*ARGS, f"run_dir={run_dir}", after_chunk=train_mod.poison_after(10))
     assert proc.returncode == 3, proc.stderr[-3000:]
     last = proc.stderr.strip().splitlines()[-1]
     # The policy is NaN from iteration 11 on: the rollout's rewards and the losses say so.
@@ -292,6 +294,13 @@ def test_nan_stops_the_run_naming_the_quantity_and_keeps_the_last_good_checkpoin
     rows = _rows(run_dir)
     want = [r for r in _rows(reference) if r["iteration"] <= 10]
     assert _without_wall_clock(rows[: len(want)]) == _without_wall_clock(want)
+
+
+def test_program_length_rounds_log_every_up_to_a_power_of_two_of_at_least_32_rows():
+    want = {1: 32, 2: 32, 8: 32, 19: 32, 32: 32, 33: 64, 64: 64, 100: 128, 1000: 1024}
+    assert {k: runner.program_length(k, 10**6) for k in want} == want
+    assert runner.program_length(2, TOTAL) == runner.program_length(19, TOTAL) == TOTAL
+    assert runner.program_length(100, 40) == 40
 
 
 def test_first_nonfinite_names_the_leaf_path():

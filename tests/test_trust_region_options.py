@@ -1,5 +1,6 @@
-"""The trust-region step's speed options (DynamicsConfig.line_search, fisher_every) against the
-other search and against a dense Fisher on the subsample."""
+"""The trust-region step's speed options (`config.DynamicsConfig.line_search`, `fisher_every`)
+against the other search and against a dense Fisher on the subsample. The checks of their
+values are config.validate's (tests/test_config.py)."""
 
 import dataclasses
 
@@ -9,11 +10,12 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
+from amf_jax import config as config_lib
 from amf_jax import dynamics, model_update, trust_region
 
 pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
 
-CFG = dynamics.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
+CFG = config_lib.DynamicsConfig(hidden=(16, 16), batch_size=128, minibatch_size=32, epochs=2)
 step_jit = jax.jit(trust_region.trust_region_step, static_argnames="cfg")
 
 
@@ -64,11 +66,3 @@ def test_fisher_every_is_the_natural_gradient_step_of_the_subsample_fisher():
     # ... and not the full-minibatch step.
     full, _ = step_jit(one, *args, cfg=dataclasses.replace(cfg, fisher_every=1))
     assert np.max(np.abs(ravel_pytree(full)[0] - ravel_pytree(new)[0])) > 1e-4
-
-
-def test_bad_speed_options_raise():
-    one, args = _problem(CFG)
-    with pytest.raises(ValueError, match="line_search"):
-        trust_region.trust_region_step(one, *args, dataclasses.replace(CFG, line_search="fast"))
-    with pytest.raises(ValueError, match="fisher_every"):
-        trust_region.trust_region_step(one, *args, dataclasses.replace(CFG, fisher_every=0))
