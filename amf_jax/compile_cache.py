@@ -37,6 +37,16 @@ def enable(environ=os.environ) -> str | None:
     except OSError:  # a read-only home: run without the cache rather than fail
         return None
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    if jax.config.jax_compilation_cache_max_size == -1:
+    if jax.config.jax_compilation_cache_max_size == -1 and _has_filelock():
         jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     return str(folder)
+
+
+def _has_filelock() -> bool:
+    """JAX evicts cache entries under a file lock; without the package a size cap would make
+    every cache read fail, so the cache then grows without one."""
+    try:
+        import filelock  # noqa: F401
+    except ImportError:
+        return False
+    return True
