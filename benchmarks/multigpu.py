@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     skipped = sorted(set(args.devices) - set(counts))
     if skipped:
         print(f"multigpu.py: {available} device(s) here; skipping D = {skipped}", file=sys.stderr)
-    overrides = experiments._merge(DEFAULT, args.override)
+    overrides = experiments.merge_overrides(DEFAULT, args.override)
     record = {
         "device": kind,
         "devices_available": available,

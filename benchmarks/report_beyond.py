@@ -3,7 +3,7 @@
 Eq. 16 divides the fused value f by max(|mean_D f|, 1); where |mean f| > 1 (AMF's ensemble term
 keeps it there) the bonus has batch mean 1, β per step for staying alive. Two keys take that
 out or isolate the fusion (`method.center` c: numerator f − c·mean f; `method.ensemble_weight`
-w: r^j = w·[log q_j − log γ_j] + progress), and the runs of `experiments.CENTER` test them:
+w: r^j = w·[log q_j − log γ_j] + progress), and the runs of `experiments_table.CENTER` test them:
 AMF as the 2 × 2 grid c ∈ {0, 1} × w ∈ {1, 0} in one program, Surprise at c ∈ {0, 1} in one
 program, and PPO, all of one env on one platform.
 

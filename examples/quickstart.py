@@ -8,6 +8,8 @@ programs are compiled: the iterations (one `lax.scan`) and the meta-gradient.
 """
 
 import argparse
+import functools
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -39,8 +41,11 @@ def run(iterations: int, overrides: list[str], seed: int = 0) -> dict:
         grad = jax.grad(amf_jax.meta_objective)(alpha, state.policy, batch, idx, trainer.meta_spec)
         return alpha, grad
 
+    say = functools.partial(print, file=sys.stderr, flush=True)  # progress; the result: stdout
+    say(f"compiling and running init and {iterations} iterations ({cfg.env.name}, one program)")
     state = jax.jit(trainer.init)(jax.random.PRNGKey(seed))
     state, metrics = train(state)
+    say("compiling and taking the meta-gradient (model phase + one rollout, then ∇_α J)")
     alpha, grad = meta_gradient(state)
     training = metrics["warmup"] == 0
     return {

@@ -75,22 +75,24 @@ def _compile_bound_module(request):
 # its two workers in collection order (pyproject.toml: --no-loadscope-reorder), so sorting the
 # long ones first lets both workers finish at about the same time.
 LONGEST_FIRST = (
-    "test_runs",
     "test_methods",
     "hopper_smoke",
-    "test_envs",
+    "test_runs",
+    "test_amf_bonus",
     "test_examples",
+    "test_faults",
     "test_x64",
     "tiny_amf",
-    "test_amf_bonus",
+    "test_envs",
     "test_meta",
-    "test_dynamics",
     "test_center",
-    "test_trust_region_options",
-    "test_fusion",
+    "test_dynamics",
     "test_sweep",
+    "test_fusion",
     "test_report",
+    "test_trust_region_options",
     "test_no_lapack",
+    "test_interrupt",
 )
 
 

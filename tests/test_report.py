@@ -1,4 +1,4 @@
-"""benchmarks/report*.py and benchmarks/experiments.py: the report's numbers and the run import."""
+"""benchmarks/report*.py and benchmarks/experiments*.py: the report's numbers and the run import."""
 
 import ast
 import gzip
@@ -267,20 +267,20 @@ def test_seed_halves_import_as_the_run_of_ten_seeds(tmp_path, capsys):
 
 
 def test_experiment_overrides_replace_keys_of_the_same_name():
-    assert experiments._merge(["a=1", "b=2"], ["b=3", "c=4"]) == ["a=1", "b=3", "c=4"]
+    assert experiments.merge_overrides(["a=1", "b=2"], ["b=3", "c=4"]) == ["a=1", "b=3", "c=4"]
 
 
 @pytest.mark.parametrize("name", sorted(experiments.EXPERIMENTS))
 def test_every_experiment_is_a_valid_config(name):
     from amf_jax import train
 
-    overrides = experiments._merge(experiments.EXPERIMENTS[name], ["run_dir=/tmp/x"])
+    overrides = experiments.merge_overrides(experiments.EXPERIMENTS[name], ["run_dir=/tmp/x"])
     cfg = train.load_config(overrides)
     seeds = (cfg.seed, cfg.num_seeds)
     if name in experiments.SEED_HALVES:  # seeds 0-4 or 5-9 of the run it is half of
         whole, lo = experiments.SEED_HALVES[name]
         assert name.startswith(whole) and seeds == (lo, 5)
-        same = experiments._merge(experiments.EXPERIMENTS[name], ["num_seeds=10"])
+        same = experiments.merge_overrides(experiments.EXPERIMENTS[name], ["num_seeds=10"])
         assert [o for o in same if o != f"seed={lo}"] == list(experiments.EXPERIMENTS[whole])
     else:
         assert seeds == (0, 10)
