@@ -13,6 +13,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -60,3 +61,20 @@ def exit_on_signal(line: Callable[[str], str], cleanup: Callable[[], None]):
         os.close(read_fd)
         if received:  # arrived as the block was left: the caller's handlers take it
             signal.raise_signal(received[0])
+
+
+def nothing_written(run_dir: Path) -> Callable[[str], str]:
+    """The line of a stop while the first program of a fresh run or sweep compiles."""
+    return lambda name: (
+        f"amf_jax.train: {name} while compiling: stopped before the first iteration; "
+        f"nothing written to {run_dir}"
+    )
+
+
+def sweep_resumable(run_dir: Path, label: str) -> Callable[[str], str]:
+    """The line of a stop while a later program of a sweep (or one of a resumed sweep)
+    compiles: `resume=run_dir` continues the sweep."""
+    return lambda name: (
+        f"amf_jax.train: {name} while compiling {label}: stopped; resume={run_dir} continues "
+        "the sweep"
+    )

@@ -7,12 +7,15 @@ and seeds.
 """
 
 import dataclasses
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from amf_jax import networks, runner
+from amf_jax import checkpoint, networks, rundir, runner
+from amf_jax import config as config_lib
 from amf_jax import trainer as trainer_lib
 
 
@@ -124,3 +127,42 @@ def make_lanes(cfgs: list, swept: list[str]) -> Lanes:
         values=values,
         trainer=trainer,
     )
+
+
+def start(lanes_: Lanes, cfgs: list) -> tuple[object, int, list]:
+    """The lanes' first state: init (each variant's directory emptied, its config.yaml
+    written), or the variants' checkpoints stacked on the variant axis (all at one
+    iteration). -> (host state, iteration, TensorBoard purge steps)."""
+    for cfg in cfgs:
+        Path(cfg.run_dir).mkdir(parents=True, exist_ok=True)
+    if not cfgs[0].resume:
+        for cfg in cfgs:
+            rundir.start_fresh(cfg)
+            rundir.write_run_info(Path(cfg.run_dir), None)
+        host = jax.jit(lanes_.init_with)(lanes_.values, lanes_.keys)
+        return jax.device_get(host), 0, [None] * len(cfgs)
+    single = jax.vmap(lanes_.trainer.init) if cfgs[0].num_seeds > 1 else lanes_.trainer.init
+    like = jax.eval_shape(single, jnp.asarray(lanes_.keys[0]))
+    opened = []
+    for cfg in cfgs:
+        host, done, purge = runner.restore(Path(cfg.run_dir), like)
+        rundir.truncate_metrics(Path(cfg.run_dir) / "metrics.jsonl", done)
+        rundir.write_run_info(Path(cfg.run_dir), done)
+        opened.append((host, done, purge))
+    done = {d for _, d, _ in opened}
+    if len(done) != 1:
+        raise config_lib.ConfigError(
+            "resume", f"the variants' checkpoints are at different iterations {sorted(done)}"
+        )
+    state = jax.tree.map(lambda *xs: np.stack(xs), *(h for h, _, _ in opened))
+    return state, done.pop(), [p for _, _, p in opened]
+
+
+def resumes(cfgs: list) -> bool:
+    """Whether a program of a resumed sweep continues (all its variants have a checkpoint)
+    or starts afresh (none has: it had not started); ConfigError if only some have."""
+    have = [checkpoint.latest_step(c.run_dir) is not None for c in cfgs]
+    if any(have) and not all(have):
+        missing = [c.run_dir for c, h in zip(cfgs, have, strict=True) if not h]
+        raise config_lib.ConfigError("resume", f"no checkpoint in {', '.join(missing)}")
+    return all(have)

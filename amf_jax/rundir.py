@@ -212,3 +212,17 @@ def lock(run_dir: Path):
         # error that stopped the run is the one to tell.
         with contextlib.suppress(OSError):
             path.unlink(missing_ok=True)
+
+
+def unstart(run_dir: Path, existed: bool, written=()) -> None:
+    """Undo a start stopped while compiling: the files and folders it wrote (`written`), its
+    lock, and `run_dir` itself if the start made it (kept if something else is in it)."""
+    for path in written:
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+    (run_dir / LOCK).unlink(missing_ok=True)
+    if not existed:
+        with contextlib.suppress(OSError):
+            run_dir.rmdir()

@@ -25,10 +25,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from amf_jax import checkpoint, compose, lanes, parallel, progress, rundir, runner
+from amf_jax import compose, interrupt, lanes, parallel, progress, rundir, runner
 from amf_jax import config as config_lib
 from amf_jax import variants as variants_lib
 
@@ -252,12 +251,13 @@ def run(argv: list[str], verbose: bool = True, stop_after: int | None = None) ->
     if not resuming:
         for path in (run_dir, *(cfg.run_dir for cfg in plan_.configs)):
             rundir.check_fresh(Path(path), plan_.configs[0].overwrite)
+    existed = None if resuming else Path(run_dir).exists()
     Path(run_dir).mkdir(parents=True, exist_ok=True)
     with rundir.lock(Path(run_dir)):
-        return _run_sweep(plan_, first_argv, verbose, stop_after, resuming)
+        return _run_sweep(plan_, first_argv, verbose, stop_after, resuming, existed)
 
 
-def _run_sweep(plan_, first_argv, verbose, stop_after, resuming) -> int:
+def _run_sweep(plan_, first_argv, verbose, stop_after, resuming, existed) -> int:
     if not resuming:
         for cfg in plan_.configs:  # every variant's config.yaml at once: a resume reads them
             rundir.write_config(cfg)
@@ -274,8 +274,10 @@ def _run_sweep(plan_, first_argv, verbose, stop_after, resuming) -> int:
         label = f"program {p + 1}/{len(plan_.programs)}" + "".join(
             f" {k}={v}" for k, v in prog["keys"].items()
         )
+        # A stop while the first program of a fresh sweep compiles undoes the start.
+        first, existed = existed, None
         try:
-            _run_program(plan_, active, label, verbose, stop_after, resuming)
+            _run_program(plan_, active, label, verbose, stop_after, resuming, first)
         except runner.Interrupted as err:
             write_sweep(run_dir, first_argv, plan_)
             print(f"amf_jax.train: {err}", file=sys.stderr)
@@ -293,45 +295,6 @@ def _run_sweep(plan_, first_argv, verbose, stop_after, resuming) -> int:
     return rc
 
 
-def _start(lanes_: lanes.Lanes, cfgs: list) -> tuple[object, int, list]:
-    """The lanes' first state: init (each variant's directory emptied, its config.yaml
-    written), or the variants' checkpoints stacked on the variant axis (all at one
-    iteration). -> (host state, iteration, TensorBoard purge steps)."""
-    for cfg in cfgs:
-        Path(cfg.run_dir).mkdir(parents=True, exist_ok=True)
-    if not cfgs[0].resume:
-        for cfg in cfgs:
-            rundir.start_fresh(cfg)
-            rundir.write_run_info(Path(cfg.run_dir), None)
-        host = jax.jit(lanes_.init_with)(lanes_.values, lanes_.keys)
-        return jax.device_get(host), 0, [None] * len(cfgs)
-    single = jax.vmap(lanes_.trainer.init) if cfgs[0].num_seeds > 1 else lanes_.trainer.init
-    like = jax.eval_shape(single, jnp.asarray(lanes_.keys[0]))
-    opened = []
-    for cfg in cfgs:
-        host, done, purge = runner.restore(Path(cfg.run_dir), like)
-        rundir.truncate_metrics(Path(cfg.run_dir) / "metrics.jsonl", done)
-        rundir.write_run_info(Path(cfg.run_dir), done)
-        opened.append((host, done, purge))
-    done = {d for _, d, _ in opened}
-    if len(done) != 1:
-        raise config_lib.ConfigError(
-            "resume", f"the variants' checkpoints are at different iterations {sorted(done)}"
-        )
-    state = jax.tree.map(lambda *xs: np.stack(xs), *(h for h, _, _ in opened))
-    return state, done.pop(), [p for _, _, p in opened]
-
-
-def _resumes(cfgs: list) -> bool:
-    """Whether a program of a resumed sweep continues (all its variants have a checkpoint)
-    or starts afresh (none has: it had not started); ConfigError if only some have."""
-    have = [checkpoint.latest_step(c.run_dir) is not None for c in cfgs]
-    if any(have) and not all(have):
-        missing = [c.run_dir for c, h in zip(cfgs, have, strict=True) if not h]
-        raise config_lib.ConfigError("resume", f"no checkpoint in {', '.join(missing)}")
-    return all(have)
-
-
 def _variant_metrics(num_s: int):
     """Variant v's metrics of a chunk: [max_chunk, V, S, ...] -> [S, max_chunk, ...]."""
     if num_s == 1:
@@ -339,24 +302,37 @@ def _variant_metrics(num_s: int):
     return lambda metrics, v: jax.tree.map(lambda x: np.moveaxis(x[:, v], 0, 1), metrics)
 
 
-def _run_program(plan_: Plan, members: list[dict], label: str, verbose, stop_after, resuming):
-    """One program of the sweep: the variants `members` (records of plan_) as lanes."""
+def _run_program(plan_: Plan, members, label: str, verbose, stop_after, resuming, existed):
+    """One program of the sweep: the variants `members` (records of plan_) as lanes.
+    existed: None, or (the first program of a fresh sweep) whether its folder was there
+    before the sweep, for what a signal while compiling undoes."""
     cfgs = [plan_.configs[v["index"]] for v in members]
-    if resuming and _resumes(cfgs):
+    if resuming and lanes.resumes(cfgs):
         cfgs = [dataclasses.replace(c, resume=c.run_dir) for c in cfgs]
-    base = cfgs[0]
+    base, top = cfgs[0], Path(plan_.run_dir)
+    if verbose and base.progress != "off":
+        print(f"compiling: {label}, {len(cfgs)} variant(s) -> {top}", flush=True)
+    if existed is None:
+        stop = (
+            interrupt.sweep_resumable(top, label),
+            lambda: (top / rundir.LOCK).unlink(missing_ok=True),
+        )
+    else:
+        written = [top / variants_lib.SWEEP_FILE, *(Path(c.run_dir) for c in plan_.configs)]
+        stop = interrupt.nothing_written(top), lambda: rundir.unstart(top, existed, written)
     t0 = time.perf_counter()
-    lanes_ = lanes.make_lanes(cfgs, [k.lstrip("+") for k in members[0]["values"]])
-    host, done, purge = _start(lanes_, cfgs)
-    total = lanes_.trainer.total_iterations
-    max_chunk = runner.program_length(base.log_every, total)
-    env_axis = 1 + (base.num_seeds > 1)  # [V, S, E] or [V, E]
-    state = parallel.place(jax.device_put(host), base.num_devices, env_axis)
-    del host
-    program = lanes_.program(max_chunk)
-    step = runner.compile_chunks(
-        program, state, base.num_devices, env_axis, max_chunk, lanes_.values
-    )
+    with interrupt.exit_on_signal(*stop):
+        lanes_ = lanes.make_lanes(cfgs, [k.lstrip("+") for k in members[0]["values"]])
+        host, done, purge = lanes.start(lanes_, cfgs)
+        total = lanes_.trainer.total_iterations
+        max_chunk = runner.program_length(base.log_every, total)
+        env_axis = 1 + (base.num_seeds > 1)  # [V, S, E] or [V, E]
+        state = parallel.place(jax.device_put(host), base.num_devices, env_axis)
+        del host
+        program = lanes_.program(max_chunk)
+        step = runner.compile_chunks(
+            program, state, base.num_devices, env_axis, max_chunk, lanes_.values
+        )
     compile_s = time.perf_counter() - t0
     num_v, num_s = len(cfgs), base.num_seeds
     mode = base.progress if verbose else "off"

@@ -6,7 +6,6 @@ and `train(cfg)` runs it on the host loop (`runner.py`); `-m` or `resume=` of a 
 (this module is callable), `cfg = amf_jax.train.load_config(["env=hopper", "preset=smoke"])`.
 """
 
-import contextlib
 import os
 import re
 import signal
@@ -72,21 +71,9 @@ def train(cfg: config_lib.TrainConfig, verbose: bool = True, after_chunk=None) -
         return _train(cfg, run_dir, verbose, after_chunk, existed)
 
 
-def _unstart(run_dir: Path, existed: bool) -> None:
-    """Undo a start stopped while compiling: its lock, and the directory if it made it (a
-    start writes nothing else before its programs are built)."""
-    (run_dir / rundir.LOCK).unlink(missing_ok=True)
-    if not existed:
-        with contextlib.suppress(OSError):  # not empty: something else wrote there, keep it
-            run_dir.rmdir()
-
-
 def _stopped_line(run_dir: Path, resumed: int | None):
     if resumed is None:
-        return lambda name: (
-            f"amf_jax.train: {name} while compiling: stopped before the first iteration; "
-            f"nothing written to {run_dir}"
-        )
+        return interrupt.nothing_written(run_dir)
     return lambda name: (
         f"amf_jax.train: {name} while compiling: stopped; {run_dir} is as it was (iteration "
         f"{resumed}): resume={run_dir} continues it"
@@ -123,7 +110,7 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool, after_chun
         cfg.num_seeds,
     )
     sinks = None
-    undo = lambda: (show.close(), _unstart(run_dir, existed))  # noqa: E731
+    undo = lambda: (show.close(), rundir.unstart(run_dir, existed))  # noqa: E731
     try:
         with interrupt.exit_on_signal(_stopped_line(run_dir, resumed), undo):
             show.note(

@@ -6,6 +6,7 @@ when the signal comes. The resumed run is made here once (the toy env, PPO, 2 wa
 training iterations) and cut back to its checkpoint of iteration 4.
 """
 
+import json
 import os
 import shutil
 import signal
@@ -31,8 +32,9 @@ SMALL = [
 ]
 
 
-def _interrupt_while_compiling(cache: Path, *args) -> tuple[int, str, float]:
-    """Start a run, SIGINT as soon as it says it is compiling; (rc, stderr, seconds to exit)."""
+def _interrupt_while_compiling(cache: Path, *args, nth: int = 1) -> tuple[int, str, float]:
+    """Start a run, SIGINT as soon as it says it is compiling (its `nth` program, in a
+    sweep); (rc, stderr, seconds to exit)."""
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(cache)}
     proc = subprocess.Popen(
         [sys.executable, "-m", "amf_jax.train", *SMALL, "progress=lines", *args],
@@ -42,7 +44,8 @@ def _interrupt_while_compiling(cache: Path, *args) -> tuple[int, str, float]:
         env=env,
     )
     for line in proc.stdout:
-        if line.startswith("compiling: "):
+        nth -= line.startswith("compiling: ")
+        if nth == 0:
             proc.send_signal(signal.SIGINT)
             break
     t = time.monotonic()
@@ -92,3 +95,30 @@ def test_ctrl_c_while_compiling_a_resumed_run_leaves_it_untouched(tmp_path):
         f"(iteration 4): resume={run_dir} continues it"
     )
     assert _tree(run_dir) == before  # rows past 4 kept, no new run_info start, no lock
+
+
+def test_ctrl_c_while_a_fresh_sweep_compiles_leaves_no_sweep_folder(tmp_path):
+    top = tmp_path / "sweep"
+    sweep = ["-m", "ppo.policy_lr=0.001,0.002", f"run_dir={top}"]
+    rc, err, seconds = _interrupt_while_compiling(tmp_path / "cache", *sweep)
+    assert rc == 130
+    assert _one_line(err) == (
+        "amf_jax.train: SIGINT while compiling: stopped before the first iteration; "
+        f"nothing written to {top}"
+    )
+    assert seconds < 10, seconds
+    assert not top.exists()  # neither sweep.json nor the variants' config.yaml
+
+
+def test_ctrl_c_while_a_later_program_of_a_sweep_compiles_leaves_it_to_resume(tmp_path):
+    top = tmp_path / "sweep"
+    sweep = ["-m", "ppo.epochs=1,2", f"run_dir={top}"]  # an int: two programs
+    rc, err, _ = _interrupt_while_compiling(tmp_path / "cache", *sweep, nth=2)
+    assert rc == 130
+    assert _one_line(err) == (
+        "amf_jax.train: SIGINT while compiling program 2/2 ppo.epochs=2: stopped; "
+        f"resume={top} continues the sweep"
+    )
+    record = json.loads((top / "sweep.json").read_text())
+    assert [v["status"] for v in record["variants"]] == ["finished", "pending"]
+    assert not (top / "lock.pid").exists()
