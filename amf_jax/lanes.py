@@ -87,10 +87,8 @@ def make_lanes(cfgs: list, swept: list[str]) -> Lanes:
     num_v, num_s = len(cfgs), base.num_seeds
     dtype = networks.default_float()  # as the configs' Python floats become
     values = {k: np.asarray([value(c, k) for c in cfgs], dtype) for k in swept}
-    seeds = base.seed + np.arange(num_s)
-    one = jax.vmap(jax.random.PRNGKey)(seeds) if num_s > 1 else jax.random.PRNGKey(base.seed)
-    keys = np.stack([np.asarray(one)] * num_v)
     trainer = trainer_lib.make_trainer(base)
+    keys = np.stack([np.asarray(runner.seeds_init(trainer)[1])] * num_v)
 
     def init_with(values, keys):
         return _over_lanes(base, num_s, lambda t, k: t.init(k))(values, keys)
@@ -166,3 +164,19 @@ def resumes(cfgs: list) -> bool:
         missing = [c.run_dir for c, h in zip(cfgs, have, strict=True) if not h]
         raise config_lib.ConfigError("resume", f"no checkpoint in {', '.join(missing)}")
     return all(have)
+
+
+def start_one(trainer: trainer_lib.Trainer, cfg) -> tuple[object, int, list]:
+    """`start` for a program of one variant, which runs as a plain run does (no variant axis,
+    the variant's values as constants): its rows are the plain run's, bit for bit."""
+    init, keys = runner.seeds_init(trainer)
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not cfg.resume:
+        rundir.start_fresh(cfg)
+        rundir.write_run_info(run_dir, None)
+        return jax.device_get(jax.jit(init)(keys)), 0, [None]
+    host, done, purge = runner.restore(run_dir, jax.eval_shape(init, keys))
+    rundir.truncate_metrics(run_dir / "metrics.jsonl", done)
+    rundir.write_run_info(run_dir, done)
+    return host, done, [purge]

@@ -61,6 +61,16 @@ def program_length(log_every: int, total: int) -> int:
     return min(total, max(ROWS_AT_LEAST, 1 << max(0, log_every - 1).bit_length()))
 
 
+def seeds_init(trainer: trainer_lib.Trainer):
+    """(init, keys) of a run's seeds: `trainer.init`, vmapped over seeds when num_seeds > 1,
+    and the keys of seeds cfg.seed + i."""
+    cfg = trainer.config
+    if cfg.num_seeds == 1:
+        return trainer.init, jax.random.PRNGKey(cfg.seed)
+    seeds = cfg.seed + np.arange(cfg.num_seeds)
+    return jax.vmap(trainer.init), jax.vmap(jax.random.PRNGKey)(seeds)
+
+
 def seeds_iteration(trainer: trainer_lib.Trainer):
     """`trainer.iteration` vmapped over seeds stacked on axis 0, as `num_seeds` runs them. The
     seeds share the iteration count, so the warm-up test is taken once, unbatched, from seed

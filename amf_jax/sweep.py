@@ -29,6 +29,7 @@ import numpy as np
 
 from amf_jax import compose, interrupt, lanes, parallel, progress, rundir, runner
 from amf_jax import config as config_lib
+from amf_jax import trainer as trainer_lib
 from amf_jax import variants as variants_lib
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
@@ -310,8 +311,6 @@ def _run_program(plan_: Plan, members, label: str, verbose, stop_after, resuming
     if resuming and lanes.resumes(cfgs):
         cfgs = [dataclasses.replace(c, resume=c.run_dir) for c in cfgs]
     base, top = cfgs[0], Path(plan_.run_dir)
-    if verbose and base.progress != "off":
-        print(f"compiling: {label}, {len(cfgs)} variant(s) -> {top}", flush=True)
     if existed is None:
         stop = (
             interrupt.sweep_resumable(top, label),
@@ -321,18 +320,27 @@ def _run_program(plan_: Plan, members, label: str, verbose, stop_after, resuming
         written = [top / variants_lib.SWEEP_FILE, *(Path(c.run_dir) for c in plan_.configs)]
         stop = interrupt.nothing_written(top), lambda: rundir.unstart(top, existed, written)
     t0 = time.perf_counter()
-    with interrupt.exit_on_signal(*stop):
-        lanes_ = lanes.make_lanes(cfgs, [k.lstrip("+") for k in members[0]["values"]])
-        host, done, purge = lanes.start(lanes_, cfgs)
-        total = lanes_.trainer.total_iterations
+    one = len(cfgs) == 1  # a program of one variant runs as the plain run: its rows, bit for bit
+    with interrupt.exit_on_signal(*stop):  # "compiling" said inside: a signal then is its
+        if verbose and base.progress != "off":
+            print(f"compiling: {label}, {len(cfgs)} variant(s) -> {top}", flush=True)
+        if one:
+            trainer = trainer_lib.make_trainer(base)
+            host, done, purge = lanes.start_one(trainer, base)
+        else:
+            lanes_ = lanes.make_lanes(cfgs, [k.lstrip("+") for k in members[0]["values"]])
+            trainer = lanes_.trainer
+            host, done, purge = lanes.start(lanes_, cfgs)
+        total = trainer.total_iterations
         max_chunk = runner.program_length(base.log_every, total)
-        env_axis = 1 + (base.num_seeds > 1)  # [V, S, E] or [V, E]
+        env_axis = (base.num_seeds > 1) + (not one)  # [V, S, E], [V, E], [S, E] or [E]
         state = parallel.place(jax.device_put(host), base.num_devices, env_axis)
         del host
-        program = lanes_.program(max_chunk)
-        step = runner.compile_chunks(
-            program, state, base.num_devices, env_axis, max_chunk, lanes_.values
-        )
+        if one:
+            program, args = runner.make_chunk_program(trainer, max_chunk), ()
+        else:
+            program, args = lanes_.program(max_chunk), (lanes_.values,)
+        step = runner.compile_chunks(program, state, base.num_devices, env_axis, max_chunk, *args)
     compile_s = time.perf_counter() - t0
     num_v, num_s = len(cfgs), base.num_seeds
     mode = base.progress if verbose else "off"
@@ -356,8 +364,12 @@ def _run_program(plan_: Plan, members, label: str, verbose, stop_after, resuming
     try:
         for cfg, p in zip(cfgs, purge, strict=True):
             sinks.append(runner.Sinks(Path(cfg.run_dir), base.keep_checkpoints, seeds, p))
-        of_state = lambda host, v: jax.tree.map(lambda x: x[v], host)  # noqa: E731
-        program = runner.Program(step, _variant_metrics(num_s), of_state, compile_s)
+        if one:
+            metrics_of = of_state = lambda tree, v: tree  # noqa: E731
+        else:
+            metrics_of = _variant_metrics(num_s)
+            of_state = lambda host, v: jax.tree.map(lambda x: x[v], host)  # noqa: E731
+        program = runner.Program(step, metrics_of, of_state, compile_s)
         hooks = runner.Hooks(dropped, show.update, stop_after)
         out = runner.run(base, program, state, done, sinks, hooks)
     finally:

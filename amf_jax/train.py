@@ -90,10 +90,7 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool, after_chun
     total = trainer.total_iterations
     chunk = min(cfg.log_every, total)
     seeds = cfg.seed + np.arange(cfg.num_seeds)
-    init = trainer.init if cfg.num_seeds == 1 else jax.vmap(trainer.init)
-    keys = (
-        jax.random.PRNGKey(cfg.seed) if cfg.num_seeds == 1 else jax.vmap(jax.random.PRNGKey)(seeds)
-    )
+    init, keys = runner.seeds_init(trainer)
     done, purge = 0, None
     if resume_step is not None:
         host, done, purge = runner.restore(run_dir, jax.eval_shape(init, keys))

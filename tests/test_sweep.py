@@ -247,6 +247,25 @@ def test_resume_of_the_whole_sweep_equals_the_uninterrupted_one(swept, tmp_path,
         assert line == f"  {i}  seeds 0-1  final return {mean:.1f} ± {sd:.1f}", line
 
 
+@pytest.mark.slow
+def test_a_sweep_of_one_variant_is_the_plain_run_bit_for_bit_and_so_is_its_resume(tmp_path):
+    """A program of one variant runs the plain run's program (no variant axis, its values as
+    constants), so its rows are those of the plain run of the same overrides, bit for bit,
+    stopped and resumed too. Variants side by side are lanes of one program, equal to their
+    plain runs to float rounding (test_variant_1_seed_1_is_the_single_run_of_its_values)."""
+    args = [f"ppo.policy_lr={LRS[1]}", "num_seeds=2", "env=toy", "method=ppo", "preset=smoke"]
+    plain = tmp_path / "plain"
+    assert train_lib.main([*args, *SMALL, f"run_dir={plain}"]) == 0
+    top = tmp_path / "sweep"
+    assert sweep.run(["-m", *args, *SMALL, f"run_dir={top}"], verbose=False, stop_after=4) == 143
+    (variant,) = json.loads((top / "sweep.json").read_text())["variants"]
+    assert max(r["iteration"] for r in _rows(top / variant["dir"])) == 4
+    assert train_lib.main([f"resume={top}", "progress=off"]) == 0
+    (variant,) = json.loads((top / "sweep.json").read_text())["variants"]
+    assert variant["status"] == "finished"
+    assert _no_wall(_rows(top / variant["dir"])) == _no_wall(_rows(plain))
+
+
 def _benchmarks():
     import sys
     from pathlib import Path
