@@ -73,26 +73,26 @@ def _compile_bound_module(request):
 
 # The groups that take longest on a cold compile cache, longest first. xdist hands groups to
 # its two workers in collection order (pyproject.toml: --no-loadscope-reorder), so sorting the
-# long ones first lets both workers finish at about the same time.
+# long ones first lets both workers finish at about the same time. test_runs leads: it waits
+# on its signalled subprocesses while test_methods compiles beside it (test_methods and the
+# Hopper smoke group first, two compile-bound groups side by side, took 942 s against 863 s).
 LONGEST_FIRST = (
+    "test_runs",
     "test_methods",
     "hopper_smoke",
-    "test_runs",
-    "test_amf_bonus",
+    "test_envs",
     "test_examples",
-    "test_faults",
     "test_x64",
     "tiny_amf",
-    "test_envs",
+    "test_amf_bonus",
     "test_meta",
-    "test_center",
     "test_dynamics",
-    "test_sweep",
-    "test_fusion",
-    "test_report",
+    "test_center",
     "test_trust_region_options",
+    "test_fusion",
+    "test_sweep",
+    "test_report",
     "test_no_lapack",
-    "test_interrupt",
 )
 
 
