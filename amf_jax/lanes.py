@@ -127,26 +127,34 @@ def make_lanes(cfgs: list, swept: list[str]) -> Lanes:
     )
 
 
+def _fresh(cfg) -> None:
+    """A variant's directory made, emptied of an earlier run, config.yaml and run_info written."""
+    Path(cfg.run_dir).mkdir(parents=True, exist_ok=True)
+    rundir.start_fresh(cfg)
+    rundir.write_run_info(Path(cfg.run_dir), None)
+
+
+def _reopen(cfg, like) -> tuple[object, int, int]:
+    """A variant's newest checkpoint read into `like`, its metrics cut back to it, a start
+    added to run_info. -> (host state, iteration, TensorBoard purge step)."""
+    host, done, purge = runner.restore(Path(cfg.run_dir), like)
+    rundir.truncate_metrics(Path(cfg.run_dir) / "metrics.jsonl", done)
+    rundir.write_run_info(Path(cfg.run_dir), done)
+    return host, done, purge
+
+
 def start(lanes_: Lanes, cfgs: list) -> tuple[object, int, list]:
     """The lanes' first state: init (each variant's directory emptied, its config.yaml
     written), or the variants' checkpoints stacked on the variant axis (all at one
     iteration). -> (host state, iteration, TensorBoard purge steps)."""
-    for cfg in cfgs:
-        Path(cfg.run_dir).mkdir(parents=True, exist_ok=True)
     if not cfgs[0].resume:
         for cfg in cfgs:
-            rundir.start_fresh(cfg)
-            rundir.write_run_info(Path(cfg.run_dir), None)
+            _fresh(cfg)
         host = jax.jit(lanes_.init_with)(lanes_.values, lanes_.keys)
         return jax.device_get(host), 0, [None] * len(cfgs)
-    single = jax.vmap(lanes_.trainer.init) if cfgs[0].num_seeds > 1 else lanes_.trainer.init
+    single, _ = runner.seeds_init(lanes_.trainer)
     like = jax.eval_shape(single, jnp.asarray(lanes_.keys[0]))
-    opened = []
-    for cfg in cfgs:
-        host, done, purge = runner.restore(Path(cfg.run_dir), like)
-        rundir.truncate_metrics(Path(cfg.run_dir) / "metrics.jsonl", done)
-        rundir.write_run_info(Path(cfg.run_dir), done)
-        opened.append((host, done, purge))
+    opened = [_reopen(cfg, like) for cfg in cfgs]
     done = {d for _, d, _ in opened}
     if len(done) != 1:
         raise config_lib.ConfigError(
@@ -170,13 +178,8 @@ def start_one(trainer: trainer_lib.Trainer, cfg) -> tuple[object, int, list]:
     """`start` for a program of one variant, which runs as a plain run does (no variant axis,
     the variant's values as constants): its rows are the plain run's, bit for bit."""
     init, keys = runner.seeds_init(trainer)
-    run_dir = Path(cfg.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     if not cfg.resume:
-        rundir.start_fresh(cfg)
-        rundir.write_run_info(run_dir, None)
+        _fresh(cfg)
         return jax.device_get(jax.jit(init)(keys)), 0, [None]
-    host, done, purge = runner.restore(run_dir, jax.eval_shape(init, keys))
-    rundir.truncate_metrics(run_dir / "metrics.jsonl", done)
-    rundir.write_run_info(run_dir, done)
+    host, done, purge = _reopen(cfg, jax.eval_shape(init, keys))
     return host, done, [purge]

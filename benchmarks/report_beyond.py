@@ -23,6 +23,7 @@ from pathlib import Path
 
 import experiments  # benchmarks/ is the script's directory
 import numpy as np
+import report_claims
 import report_data as data
 import report_stats
 import report_tables
@@ -216,13 +217,7 @@ def claim_rows(arms: dict[str, Arm], label: str) -> list[tuple[str, str]]:
             out.append((f"| {text} | {platform} | | | {missing} | **not run** |", "not run"))
             continue
         rows = {k: arms[k].rows for k in (first, *made)}
-        common = min(data.reached(r) for r in rows.values())
-        ref = data.returns_at(rows[first], common)
-        cells, wins = [], 0
-        for k in made:
-            diff, low, high, p = report_stats.welch(ref, data.returns_at(rows[k], common))
-            wins += diff > 0 and p < 0.05
-            cells.append(f"{ARMS[k][0]} {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}")
+        common, ref, cells, wins = report_claims.compare(rows, first, made, lambda k: ARMS[k][0])
         stopped = [k for k in (first, *made) if not arms[k].finished]
         if len(made) < len(others) or stopped:
             why = [missing] if len(made) < len(others) else []

@@ -138,17 +138,9 @@ def claims_table(runs: Path) -> str:
             # With runs missing the row still shows the comparisons made so far (at the steps
             # those runs all reached), but no verdict: a missing run could change it.
             loaded = {n: plot_lib.load_run(runs / n)[1] for n in (amf, *made)}
-            common = min(data.reached(r) for r in loaded.values())
-            ref = data.returns_at(loaded[amf], common)
-            cells, wins = [], 0
-            for n in made:
-                diff, low, high, p = report_stats.welch(ref, data.returns_at(loaded[n], common))
-                significant = p < 0.05
-                if kind == ["not_worse"]:
-                    wins += not (diff < 0 and significant)
-                else:
-                    wins += diff > 0 and significant
-                cells.append(f"`{n}` {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}")
+            common, ref, cells, wins = compare(
+                loaded, amf, made, lambda n: f"`{n}`", kind == ["not_worse"]
+            )
             if len(made) < len(others):
                 cells.append(f"{missing}: so far, no verdict")
                 verdict = "not run"
@@ -160,6 +152,22 @@ def claims_table(runs: Path) -> str:
                 + f" | **{verdict}** |"
             )
     return "\n".join(lines)
+
+
+def compare(rows: dict, first: str, others: list, label, not_worse: bool = False):
+    """`first` against each of `others` (keys of `rows`, each a run's rows by seed) at the env
+    steps all of them reached: Welch's difference of the final returns per other, as a cell
+    `label(other) diff [low, high], p = ..`, and the wins (better at p < 0.05; with
+    not_worse, not worse at p < 0.05). -> (env steps, first's returns, cells, wins)."""
+    common = min(data.reached(r) for r in rows.values())
+    ref = data.returns_at(rows[first], common)
+    cells, wins = [], 0
+    for k in others:
+        diff, low, high, p = report_stats.welch(ref, data.returns_at(rows[k], common))
+        significant = p < 0.05
+        wins += not (diff < 0 and significant) if not_worse else diff > 0 and significant
+        cells.append(f"{label(k)} {diff:+.0f} [{low:+.0f}, {high:+.0f}], p = {p:.2g}")
+    return common, ref, cells, wins
 
 
 def _variance_row(claim: str, pairs: list[tuple[str, str, str]], runs: Path) -> str:
