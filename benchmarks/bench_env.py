@@ -1,13 +1,22 @@
 """Throughput of a vmapped random-action rollout of the delayed env (``amf_jax.envs``).
 
-Measures, per solver setting, the compile times of the jitted reset, of the jitted
-``lax.scan`` rollout and of ``refresh_reset_pool`` separately, the time of one refresh,
-and the steady-state rollout time (best and median over ``--repeats`` timed calls after
-one warm-up call) in env steps per second (num_envs * steps / seconds). Several solver
-settings in one run are all compiled first and then timed in alternation (A B A B ...),
-so their ratios are measured in the same process under the same load.
+Measures, per setting, the compile times of the jitted reset, of the jitted ``lax.scan``
+rollout and of ``refresh_reset_pool`` separately, the time of one refresh, and the
+steady-state rollout time (best and median over ``--repeats`` timed calls after one warm-up
+call) in env steps per second (num_envs * steps / seconds). A setting is a solver
+(``--solver``) and a way of restarting done envs (``--resets``):
+
+- ``pool``: this project's stack, fresh starts from a pool of ``--reset-pool`` states;
+- ``brax``: the same delayed, time-limited env under Brax's ``AutoResetWrapper`` instead
+  (one cached first state per env);
+- ``none``: the delayed, time-limited env with no auto-reset;
+- ``bare``: brax's env alone (no time limit, no delay, no auto-reset): the physics.
+
+All settings are compiled first and then timed in alternation (A B A B ...), so their ratios
+are measured in the same process under the same load.
 
     python benchmarks/bench_env.py --env hopper --num-envs 16 --steps 128 --solver 1/4 4/50
+    python benchmarks/bench_env.py --solver 1/4 --resets pool brax none bare --repeats 60
 
 Writes ``benchmarks/results/env_rollout_<device>.json`` (``--out`` to change).
 """
@@ -25,6 +34,8 @@ import jax.numpy as jnp
 
 from amf_jax import config as config_lib
 from amf_jax import envs
+
+RESETS = ("pool", "brax", "none", "bare")
 
 
 def _parse_solver(text: str) -> tuple[int, int]:
@@ -51,18 +62,32 @@ def _make_rollout(env, steps: int):
     return rollout
 
 
-class _Setting:
-    """One solver setting, compiled: executables, compile times and the live env state."""
+def _with_resets(env, resets: str):
+    """`env` (from `envs.make_env`) with done envs restarted as `resets` says (module doc)."""
+    if resets == "pool":
+        return env
+    delayed = env.env  # AutoResetWrapper(DelayedRewardWrapper(EpisodeWrapper(brax env)))
+    if resets == "brax":
+        from brax.envs.wrappers import training  # noqa: PLC0415 (brax only where asked)
 
-    def __init__(self, args, iterations: int, ls_iterations: int):
-        self.iterations, self.ls_iterations = iterations, ls_iterations
+        return training.AutoResetWrapper(delayed)
+    return delayed if resets == "none" else env.unwrapped
+
+
+class _Setting:
+    """One setting (solver, resets), compiled: executables, compile times, live env state."""
+
+    def __init__(self, args, iterations: int, ls_iterations: int, resets: str):
+        self.iterations, self.ls_iterations, self.resets = iterations, ls_iterations, resets
         env = envs.make_env(
             args.env,
             delay=args.delay,
             episode_length=args.episode_length,
             solver_iterations=iterations,
             ls_iterations=ls_iterations,
+            reset_pool=args.reset_pool,
         )
+        env = _with_resets(env, resets)
         key_reset, self.key_roll = jax.random.split(jax.random.PRNGKey(args.seed))
         keys = jax.random.split(key_reset, args.num_envs)
         self.compile_s = {}
@@ -71,12 +96,14 @@ class _Setting:
         self.rollout = self._compile(
             "rollout", jax.jit(_make_rollout(env, args.steps)), self.state, self.key_roll
         )
-        self.refresh = self._compile(
-            "refresh",
-            jax.jit(functools.partial(envs.refresh_reset_pool, env)),
-            self.state,
-            self.key_roll,
-        )
+        self.refresh = None
+        if resets == "pool":
+            self.refresh = self._compile(
+                "refresh",
+                jax.jit(functools.partial(envs.refresh_reset_pool, env)),
+                self.state,
+                self.key_roll,
+            )
         self.rollout_s, self.refresh_s = [], []
         self.time_once(self.key_roll, record=False)  # warm-up
 
@@ -90,11 +117,16 @@ class _Setting:
         t0 = time.perf_counter()
         self.state, _ = jax.block_until_ready(self.rollout(self.state, key))
         t1 = time.perf_counter()
-        self.state = jax.block_until_ready(self.refresh(self.state, key))
+        if self.refresh is not None:
+            self.state = jax.block_until_ready(self.refresh(self.state, key))
         t2 = time.perf_counter()
         if record:
             self.rollout_s.append(t1 - t0)
             self.refresh_s.append(t2 - t1)
+
+    @property
+    def name(self) -> str:
+        return f"solver {self.iterations}/{self.ls_iterations}, resets {self.resets}"
 
     def summary(self, num_envs: int, steps: int) -> dict:
         env_steps = num_envs * steps
@@ -102,16 +134,17 @@ class _Setting:
         return {
             "solver_iterations": self.iterations,
             "ls_iterations": self.ls_iterations,
+            "resets": self.resets,
             "reset_compile_s": self.compile_s["reset"],
             "rollout_compile_s": self.compile_s["rollout"],
-            "refresh_compile_s": self.compile_s["refresh"],
+            "refresh_compile_s": self.compile_s.get("refresh"),
             "rollout_s_all": self.rollout_s,
             "rollout_s_best": best,
             "rollout_s_median": median,
             "env_steps_per_s_best": env_steps / best,
             "env_steps_per_s_median": env_steps / median,
             "ms_per_step_median": 1e3 * median / steps,
-            "refresh_s_median": statistics.median(self.refresh_s),
+            "refresh_s_median": statistics.median(self.refresh_s) if self.refresh else None,
         }
 
 
@@ -126,6 +159,10 @@ def main():
     parser.add_argument(
         "--solver", nargs="+", default=["1/4", "4/50"], help="iterations/ls_iterations, e.g. 1/4"
     )
+    parser.add_argument(
+        "--resets", nargs="+", default=["pool"], choices=RESETS, help="see the module doc"
+    )
+    parser.add_argument("--reset-pool", type=int, default=envs.RESET_POOL)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=None, help="JSON path (default: results/...)")
     args = parser.parse_args()
@@ -136,19 +173,28 @@ def main():
     load_before = os.getloadavg()
     # Compile every setting first, then interleave the timed calls round-robin, so that
     # load from other processes hits all settings alike and the ratios stay meaningful.
-    settings = [_Setting(args, *_parse_solver(text)) for text in args.solver]
+    settings = [
+        _Setting(args, *_parse_solver(text), resets)
+        for text in args.solver
+        for resets in args.resets
+    ]
     for key in jax.random.split(jax.random.PRNGKey(args.seed + 1), args.repeats):
         for setting in settings:
             setting.time_once(key)
     runs = [setting.summary(args.num_envs, args.steps) for setting in settings]
-    for text, result in zip(args.solver, runs, strict=True):
+    for setting, result in zip(settings, runs, strict=True):
+        refresh = ""
+        if setting.refresh is not None:
+            refresh = (
+                f"; refresh_reset_pool {1e3 * result['refresh_s_median']:.2f} ms "
+                f"(compile {result['refresh_compile_s']:.1f} s)"
+            )
         print(
-            f"{args.env} solver {text}: {result['env_steps_per_s_median']:,.0f} env steps/s "
+            f"{args.env} {setting.name}: {result['env_steps_per_s_median']:,.0f} env steps/s "
             f"(median; best {result['env_steps_per_s_best']:,.0f}), "
             f"{result['ms_per_step_median']:.2f} ms/step, compile reset "
-            f"{result['reset_compile_s']:.1f} s + rollout {result['rollout_compile_s']:.1f} s; "
-            f"refresh_reset_pool {1e3 * result['refresh_s_median']:.2f} ms "
-            f"(compile {result['refresh_compile_s']:.1f} s)"
+            f"{result['reset_compile_s']:.1f} s + rollout {result['rollout_compile_s']:.1f} s"
+            f"{refresh}"
         )
     base = runs[0]["env_steps_per_s_median"]
     for run in runs:
@@ -161,6 +207,7 @@ def main():
         "repeats": args.repeats,
         "delay": args.delay,
         "episode_length": args.episode_length,
+        "reset_pool": args.reset_pool,
         "device": str(device.device_kind),
         "platform": device.platform,
         "cpu": platform.processor() or platform.machine(),
@@ -176,12 +223,8 @@ def main():
     os.makedirs(os.path.dirname(out), exist_ok=True)
     with open(out, "w") as f:
         json.dump(record, f, indent=2)
-    for run in runs[1:]:
-        print(
-            f"solver {runs[0]['solver_iterations']}/{runs[0]['ls_iterations']} is "
-            f"{1 / run['speed_vs_first']:.2f}x the speed of "
-            f"{run['solver_iterations']}/{run['ls_iterations']}"
-        )
+    for setting, run in zip(settings[1:], runs[1:], strict=True):
+        print(f"{setting.name}: {run['speed_vs_first']:.2f}x the speed of {settings[0].name}")
     print(f"wrote {out}")
 
 
