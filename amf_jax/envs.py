@@ -6,7 +6,8 @@ stack, innermost first:
 
 1. the brax env on ``backend='mjx'`` with the MJX Newton solver set to ``solver_iterations``
    / ``ls_iterations`` (default 1 / 4, docs/design.md §5; ``configs/env/halfcheetah.yaml``
-   keeps brax's 4 / 50: at 1 / 4 its physics diverges to NaN under random actions),
+   keeps brax's 4 / 50: at 1 / 4 its physics diverges to NaN under random actions), its
+   reset traced once (:class:`PhysicsReset`),
 2. :class:`EpisodeWrapper`: time limit, truncation flag, undelayed episode return and length,
 3. :class:`DelayedRewardWrapper`: the sparse setting of the paper (Δ = ``delay``),
 4. :class:`AutoResetWrapper`: records the true next observation, then restarts done envs from
@@ -99,6 +100,29 @@ class ToyEnv(Env):
             done=(jnp.abs(q[1]) > 1.0).astype(_float()),
             metrics={**state.metrics, "x_velocity": qd[0]},
         )
+
+
+class PhysicsReset(Wrapper):
+    """The physics env with its ``reset`` jitted once (``physics_reset``): the first reset,
+    every pool refresh and the shape inference of ``observation_size`` call this one jitted
+    function, so JAX traces the physics reset (MJX's ``forward``: seconds of Python) once per
+    env object, whatever the batch shape; ``vmap`` and an enclosing ``jit`` reuse the cached
+    trace, and XLA inlines the same computation. Reached from any outer wrapper as
+    ``env.physics_reset`` (brax's wrappers pass unknown attributes inwards).
+    """
+
+    def __init__(self, env: Env):
+        super().__init__(env)
+        self.physics_reset = jax.jit(env.reset)
+
+    def reset(self, rng: jax.Array) -> State:
+        return self.physics_reset(rng)
+
+
+def physics_reset(env: Env):
+    """The physics reset under `env`'s wrappers: PhysicsReset's jitted one in a `make_env`
+    stack, else the bare env's (`env.unwrapped.reset`)."""
+    return getattr(env, "physics_reset", None) or env.unwrapped.reset
 
 
 class EpisodeWrapper(Wrapper):
@@ -258,7 +282,7 @@ class AutoResetWrapper(Wrapper):
     @functools.cached_property
     def observation_size(self) -> int:
         # Shape inference only: brax's property runs an eager (uncompiled) physics reset.
-        obs = jax.eval_shape(self.unwrapped.reset, jax.random.PRNGKey(0)).obs
+        obs = jax.eval_shape(physics_reset(self), jax.random.PRNGKey(0)).obs
         return obs.shape[-1]
 
 
@@ -277,7 +301,7 @@ def refresh_reset_pool(env: Env, state: State, key: jax.Array) -> State:
     """
     num_envs, pool = state.info["reset/obs"].shape[:2]
     keys = jax.random.split(key, num_envs * pool).reshape(num_envs, pool, -1)
-    fresh = jax.vmap(jax.vmap(env.unwrapped.reset))(keys)
+    fresh = jax.vmap(jax.vmap(physics_reset(env)))(keys)
     info = {
         **state.info,
         "reset/pipeline_state": fresh.pipeline_state,
@@ -307,8 +331,8 @@ def make_env(
       reset_pool: fresh reset states per env between two ``refresh_reset_pool`` calls.
 
     Returns:
-      The wrapped env: brax env -> EpisodeWrapper -> DelayedRewardWrapper ->
-      AutoResetWrapper.
+      The wrapped env: brax env -> PhysicsReset -> EpisodeWrapper -> DelayedRewardWrapper
+      -> AutoResetWrapper.
 
     Raises:
       ValueError: unknown name, ``delay < 0``, ``episode_length < 1`` or solver
@@ -336,6 +360,6 @@ def make_env(
         env.sys = env.sys.tree_replace(
             {"opt.iterations": solver_iterations, "opt.ls_iterations": ls_iterations}
         )
-    env = EpisodeWrapper(env, episode_length)
+    env = EpisodeWrapper(PhysicsReset(env), episode_length)
     env = DelayedRewardWrapper(env, delay)
     return AutoResetWrapper(env, reset_pool)

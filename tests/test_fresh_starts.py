@@ -40,7 +40,8 @@ class _Drawn(brax_envs.Env):
 
 
 def _env(pool):
-    inner = envs.DelayedRewardWrapper(envs.EpisodeWrapper(_Drawn(), LENGTH), 40)
+    inner = envs.EpisodeWrapper(envs.PhysicsReset(_Drawn()), LENGTH)  # as make_env stacks them
+    inner = envs.DelayedRewardWrapper(inner, 40)
     return envs.AutoResetWrapper(inner, pool)
 
 
