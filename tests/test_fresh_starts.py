@@ -107,3 +107,25 @@ def test_fifth_episode_of_an_iteration_reuses_the_first_start_of_a_pool_of_four(
 def test_pool_size_must_be_positive():
     with pytest.raises(ValueError, match="reset_pool must be >= 1, got 0"):
         envs.make_env("toy", reset_pool=0)  # the wrapper's check; toy: no MuJoCo model to load
+
+
+def test_the_physics_reset_is_traced_once_for_the_first_reset_the_refreshes_and_the_shape():
+    traced = []
+
+    class Counted(_Drawn):
+        def reset(self, rng):
+            traced.append(rng.shape)  # runs when JAX traces, not when it runs compiled code
+            return super().reset(rng)
+
+    env = envs.AutoResetWrapper(envs.EpisodeWrapper(envs.PhysicsReset(Counted()), LENGTH))
+    assert env.observation_size == 2
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 3))
+    for n in range(2):  # two programs that refresh, of different batch shapes
+        refresh = jax.jit(lambda s, k: envs.refresh_reset_pool(env, s, k))
+        batch = jax.tree.map(lambda x: x[: 3 - n], state)  # noqa: B023
+        refresh(batch, jax.random.PRNGKey(1))
+    assert traced == [(2,)]
+    # Without PhysicsReset (a stack built by hand) the bare reset serves, traced each time.
+    bare = envs.AutoResetWrapper(envs.EpisodeWrapper(Counted(), LENGTH))
+    jax.jit(lambda s, k: envs.refresh_reset_pool(bare, s, k))(state, jax.random.PRNGKey(1))
+    assert len(traced) == 2
