@@ -129,3 +129,30 @@ def test_the_physics_reset_is_traced_once_for_the_first_reset_the_refreshes_and_
     bare = envs.AutoResetWrapper(envs.EpisodeWrapper(Counted(), LENGTH))
     jax.jit(lambda s, k: envs.refresh_reset_pool(bare, s, k))(state, jax.random.PRNGKey(1))
     assert len(traced) == 2
+
+
+def _first_resets(env, refresh: bool):
+    """The first reset of 3 envs (then a refresh of their pools), one jitted program."""
+
+    def run(keys, key):
+        state = jax.vmap(env.reset)(keys)
+        return envs.refresh_reset_pool(env, state, key) if refresh else state
+
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    return jax.device_get(jax.jit(run)(keys, jax.random.PRNGKey(1)))
+
+
+@pytest.mark.parametrize("name", ["toy", pytest.param("hopper", marks=pytest.mark.slow)])
+def test_the_jitted_physics_reset_gives_the_states_of_the_plain_one(name, unoptimised):
+    """`make_env`'s stack against the same wrappers over the bare env (the stack before
+    PhysicsReset), bit for bit: the first states, their pools and every info field, and on
+    the toy env a refresh of the pools too (on Hopper the first reset only: each program
+    compiles MJX's reset, without XLA's optimisations on both sides)."""
+    env = envs.make_env(name, episode_length=LENGTH, reset_pool=2)
+    plain = envs.EpisodeWrapper(env.unwrapped, LENGTH)
+    plain = envs.AutoResetWrapper(envs.DelayedRewardWrapper(plain, 40), 2)
+    refresh = name == "toy"
+    with unoptimised():
+        got, want = _first_resets(env, refresh), _first_resets(plain, refresh)
+    jax.tree.map(np.testing.assert_array_equal, got, want)
+    assert len(jax.tree.leaves(got)) > 10 and np.ptp(got.info["reset/obs"]) > 0
