@@ -91,6 +91,7 @@ LONGEST_FIRST = (
     "test_trust_region_options",
     "test_fusion",
     "test_sweep",
+    "test_fresh_starts",
     "test_report",
     "test_no_lapack",
 )
