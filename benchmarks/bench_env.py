@@ -66,7 +66,7 @@ def _with_resets(env, resets: str):
     """`env` (from `envs.make_env`) with done envs restarted as `resets` says (module doc)."""
     if resets == "pool":
         return env
-    delayed = env.env  # AutoResetWrapper(DelayedRewardWrapper(EpisodeWrapper(brax env)))
+    delayed = env.env  # the AutoResetWrapper's inner env: delay over time limit over physics
     if resets == "brax":
         from brax.envs.wrappers import training  # noqa: PLC0415 (brax only where asked)
 
@@ -122,7 +122,8 @@ class _Setting:
         t2 = time.perf_counter()
         if record:
             self.rollout_s.append(t1 - t0)
-            self.refresh_s.append(t2 - t1)
+            if self.refresh is not None:
+                self.refresh_s.append(t2 - t1)
 
     @property
     def name(self) -> str:
@@ -144,7 +145,7 @@ class _Setting:
             "env_steps_per_s_best": env_steps / best,
             "env_steps_per_s_median": env_steps / median,
             "ms_per_step_median": 1e3 * median / steps,
-            "refresh_s_median": statistics.median(self.refresh_s) if self.refresh else None,
+            "refresh_s_median": statistics.median(self.refresh_s) if self.refresh_s else None,
         }
 
 
