@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from amf_jax import checkpoint, networks, rundir, runner
+from amf_jax import checkpoint, networks, programs, rundir, runner
 from amf_jax import config as config_lib
 from amf_jax import trainer as trainer_lib
 
@@ -150,8 +150,11 @@ def start(lanes_: Lanes, cfgs: list) -> tuple[object, int, list]:
     if not cfgs[0].resume:
         for cfg in cfgs:
             _fresh(cfg)
-        host = jax.jit(lanes_.init_with)(lanes_.values, lanes_.keys)
-        return jax.device_get(host), 0, [None] * len(cfgs)
+        kept = kept_parts(cfgs, lanes_.values)
+        host = programs.first_state(
+            lanes_.init_with, lanes_.values, lanes_.keys, kept=kept, num_devices=cfgs[0].num_devices
+        )
+        return host, 0, [None] * len(cfgs)
     single, _ = runner.seeds_init(lanes_.trainer)
     like = jax.eval_shape(single, jnp.asarray(lanes_.keys[0]))
     opened = [_reopen(cfg, like) for cfg in cfgs]
@@ -162,6 +165,12 @@ def start(lanes_: Lanes, cfgs: list) -> tuple[object, int, list]:
         )
     state = jax.tree.map(lambda *xs: np.stack(xs), *(h for h, _, _ in opened))
     return state, done.pop(), [p for _, _, p in opened]
+
+
+def kept_parts(cfgs: list, values: dict) -> str:
+    """What a program of the lanes of `cfgs` is kept under (amf_jax.programs): the variants'
+    configs and the swept keys, whose values it takes as arguments."""
+    return programs.config_parts(cfgs) + repr(sorted(values))
 
 
 def resumes(cfgs: list) -> bool:
@@ -180,6 +189,7 @@ def start_one(trainer: trainer_lib.Trainer, cfg) -> tuple[object, int, list]:
     init, keys = runner.seeds_init(trainer)
     if not cfg.resume:
         _fresh(cfg)
-        return jax.device_get(jax.jit(init)(keys)), 0, [None]
+        kept = programs.config_parts([cfg])
+        return programs.first_state(init, keys, kept=kept, num_devices=cfg.num_devices), 0, [None]
     host, done, purge = _reopen(cfg, jax.eval_shape(init, keys))
     return host, done, [purge]

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from amf_jax import checkpoint, parallel
+from amf_jax import checkpoint
 from amf_jax import logging as log_lib
 from amf_jax import trainer as trainer_lib
 
@@ -114,22 +114,6 @@ def make_chunk_program(trainer: trainer_lib.Trainer, max_length: int):
         return state, rows
 
     return program
-
-
-def compile_chunks(program, state, num_devices: int, env_axis: int, length: int, *args):
-    """`program(state, n, *args)` jitted (the state donated) and compiled for `state` as
-    `parallel.place` put it: environments (axis `env_axis`) split over `num_devices`.
-
-    Returns `step(state, n) -> (state, metrics)`. A fresh and a restored state enter as host
-    arrays put on the devices (no weak types), so both lower to the same program.
-    """
-    placed = parallel.jit_shardings(state, num_devices, env_axis)
-    if placed:  # the iteration count n and the args: replicated, as the metrics
-        replicated = [placed["out_shardings"][1]] * (1 + len(args))
-        placed["in_shardings"] = (*placed["in_shardings"], *replicated)
-    jitted = jax.jit(program, donate_argnums=0, **placed)
-    compiled = jitted.lower(state, np.int32(length), *args).compile()
-    return lambda s, n: compiled(s, n, *args)
 
 
 def restore(run_dir: Path, like) -> tuple[object, int, int]:

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from amf_jax import compose, interrupt, lanes, parallel, progress, rundir, runner
+from amf_jax import compose, interrupt, lanes, parallel, programs, progress, rundir, runner
 from amf_jax import config as config_lib
 from amf_jax import trainer as trainer_lib
 from amf_jax import variants as variants_lib
@@ -338,9 +338,13 @@ def _run_program(plan_: Plan, members, label: str, verbose, stop_after, resuming
         del host
         if one:
             program, args = runner.make_chunk_program(trainer, max_chunk), ()
+            kept = programs.config_parts([base])
         else:
             program, args = lanes_.program(max_chunk), (lanes_.values,)
-        step = runner.compile_chunks(program, state, base.num_devices, env_axis, max_chunk, *args)
+            kept = lanes.kept_parts(cfgs, lanes_.values)
+        step = programs.compile_chunks(
+            program, state, base.num_devices, env_axis, max_chunk, *args, kept=kept
+        )
     compile_s = time.perf_counter() - t0
     num_v, num_s = len(cfgs), base.num_seeds
     mode = base.progress if verbose else "off"

@@ -27,6 +27,7 @@ from amf_jax import (
     faults,
     interrupt,
     parallel,
+    programs,
     progress,
     rundir,
     runner,
@@ -116,15 +117,18 @@ def _train(cfg: config_lib.TrainConfig, run_dir: Path, verbose: bool, after_chun
                 f"{cfg.num_seeds} seed(s), {chunk} per chunk -> {run_dir}"
             )
             t0 = time.perf_counter()
+            kept = programs.config_parts([cfg])
             if resumed is None:
-                host = jax.device_get(jax.jit(init)(keys))
+                host = programs.first_state(init, keys, kept=kept, num_devices=cfg.num_devices)
             # Data parallel: environments split over num_devices devices, the rest replicated.
             env_axis = 0 if cfg.num_seeds == 1 else 1
             state = parallel.place(jax.device_put(host), cfg.num_devices, env_axis)
             del host
             length = runner.program_length(cfg.log_every, total)
             program = runner.make_chunk_program(trainer, length)
-            step = runner.compile_chunks(program, state, cfg.num_devices, env_axis, length)
+            step = programs.compile_chunks(
+                program, state, cfg.num_devices, env_axis, length, kept=kept
+            )
             compile_s = time.perf_counter() - t0
         # Written once the programs are built, so a stop while compiling changes nothing.
         if resumed is None:  # a fresh run: nothing of an earlier run in this folder survives
