@@ -2,8 +2,8 @@
 so that a second start of the same run neither traces nor compiles them.
 
 JAX's persistent cache (:mod:`amf_jax.compile_cache`) spares the compile, but it finds its entry
-by the lowered program, so every start still traces and lowers the init and chunk programs
-first: most of a warm start (docs/performance.md). Here each compiled executable is kept
+by the lowered program, so a start with it still traces and lowers both programs. Here each
+compiled executable is kept
 (`jax.experimental.serialize_executable`) under a key of everything its trace reads: the config
 without its host keys, the arguments' shapes and dtypes, the program's name and sizes, the source
 of this package, the files of the libraries that build the physics and the networks, JAX's

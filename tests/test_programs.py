@@ -155,8 +155,8 @@ print(np.asarray(out).tolist())
 
 
 def test_a_kept_program_that_calls_lapack_runs_in_a_fresh_process(tmp_path):
-    """MJX's constraint solver factorises with LAPACK; a loaded program calling it crashed
-    (SIGSEGV) until amf_jax.programs readied jaxlib's LAPACK functions before loading."""
+    """MJX's constraint solver factorises with LAPACK. A loaded program runs no trace, which
+    is where jaxlib readies its LAPACK functions; unreadied, the call crashes (SIGSEGV)."""
     script = tmp_path / "lapack.py"
     script.write_text(textwrap.dedent(LAPACK_PROGRAM))
     outs = []
