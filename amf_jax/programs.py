@@ -12,10 +12,10 @@ not load is compiled again.
 
 The entries live in `amf_jax_programs/` inside JAX's cache folder, so they are on, moved and
 turned off (`AMF_JAX_COMPILATION_CACHE=0`) with it, and at most `MAX_BYTES` (the least recently
-used go first). Only for runs on one CPU device: a loaded program runs no tracing, so what a
-trace would have set up must be done here (LAPACK, which MJX's solver calls, is readied by
-lowering a tiny Cholesky factorisation); other platforms are not checked yet. Writing an entry
-never fails a run: a full or read-only disk leaves the program uncached.
+used go first). Only for runs on one CPU or GPU device. A loaded program runs no trace, so
+what a trace would have set up is done here: the linear-algebra library that MJX's solver
+calls is readied by lowering a tiny Cholesky factorisation. Writing an entry never fails a
+run: a full or read-only disk leaves the program uncached.
 """
 
 import dataclasses
@@ -25,6 +25,7 @@ import importlib.metadata
 import importlib.util
 import os
 import pickle
+import platform
 import re
 import sys
 import time
@@ -42,6 +43,7 @@ MAX_BYTES = 2 * 2**30
 # Whose files a trace reads: this package's source is hashed, the libraries' files are listed
 # with their sizes and times (an upgrade or an edit changes them).
 LIBRARIES = ("jax", "jaxlib", "brax", "mujoco", "flax", "optax", "numpy", "ml_collections")
+GPU_PLUGINS = ("jax_cuda12_plugin", "jax_cuda12_pjrt", "jax_cuda13_plugin", "jax_cuda13_pjrt")
 VERSIONS = (*LIBRARIES, "mujoco-mjx", "chex")
 NOT_IN_PROGRAMS = ("seed", *config_lib.HOST_KEYS)
 _JAX_CACHE_HIT = "/jax/compilation_cache/cache_hits"  # a jax.monitoring event
@@ -49,12 +51,12 @@ _jax_cache_hits = [0]
 
 
 def folder(num_devices: int = 1, environ=os.environ) -> Path | None:
-    """Where the programs are kept; None without JAX's persistent cache, or off the CPU, or
-    on several devices."""
+    """Where the programs are kept; None without JAX's persistent cache, on several devices,
+    or on a platform other than CPU and GPU."""
     cache = jax.config.jax_compilation_cache_dir
     if not cache or environ.get(compile_cache.OFF_ENV, "1") == "0":
         return None
-    if num_devices > 1 or jax.process_count() > 1 or jax.default_backend() != "cpu":
+    if num_devices > 1 or jax.process_count() > 1 or jax.default_backend() not in ("cpu", "gpu"):
         return None
     return Path(cache) / FOLDER
 
@@ -103,7 +105,7 @@ def _code() -> str:
     here = Path(__file__).resolve().parent
     for path in sorted(here.rglob("*.py")):
         digest.update(str(path.relative_to(here)).encode() + path.read_bytes())
-    for name in LIBRARIES:
+    for name in (*LIBRARIES, *GPU_PLUGINS):
         digest.update(_files_of(name).encode())
     for name in VERSIONS:
         try:
@@ -115,11 +117,22 @@ def _code() -> str:
 
 
 def _settings() -> str:
-    """JAX's settings (its cache and logging ones aside), XLA's flags, the devices."""
+    """JAX's settings (its cache and logging ones aside), XLA's flags, the devices and the
+    processor's instruction sets (a folder shared by machines of other CPUs)."""
     values = {k: v for k, v in jax.config.values.items() if "cache" not in k and "log" not in k}
-    devices = [(d.platform, d.device_kind) for d in jax.devices()]
+    devices = [(d.platform, d.device_kind, d.client.platform_version) for d in jax.devices()]
     flags = os.environ.get("XLA_FLAGS")
-    return repr((sorted(values.items(), key=lambda kv: kv[0]), flags, devices, sys.version))
+    return repr((sorted(values.items()), flags, devices, sys.version, _cpu()))
+
+
+@functools.cache
+def _cpu() -> str:
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.machine() + platform.processor()
+    features = [line for line in info.splitlines() if line.startswith(("flags", "Features"))]
+    return platform.machine() + (features[0] if features else "")
 
 
 def key(name: str, *parts: str) -> str:
@@ -164,7 +177,7 @@ def _count_jax_cache_hits() -> None:
 @functools.cache
 def _ready_lapack() -> None:
     """jaxlib loads its LAPACK functions when a trace lowers the first call to them; a program
-    loaded from disk that calls them (MJX's Cholesky) would crash without it."""
+    loaded from disk that calls them (MJX's Cholesky on the CPU) would crash without it."""
     jax.jit(jax.numpy.linalg.cholesky).lower(np.eye(2, dtype=np.float32))
 
 

@@ -145,6 +145,7 @@ def toy():
     return cfg, _warm_state(cfg)
 
 
+@pytest.mark.slow
 def test_trainer_defaults_and_traced_keys_give_todays_numbers_bit_for_bit(toy, monkeypatch):
     """One toy AMF iteration: the default config, and c = 0, w = 1 as traced values (a sweep's
     lanes), against the same iteration with eq. 15 and eq. 16 as they were before the keys."""

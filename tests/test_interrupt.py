@@ -20,7 +20,7 @@ import pytest
 from amf_jax import checkpoint
 from amf_jax import train as train_lib
 
-pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+pytestmark = [pytest.mark.compile_bound, pytest.mark.slow]  # whole trainers, unoptimised
 
 SMALL = [
     "env=toy",

@@ -39,6 +39,7 @@ def test_init_calls_no_lapack(method):
     assert _lapack_calls(_lowered(method, "init", env="toy")) == set()
 
 
+@pytest.mark.slow
 def test_amf_iteration_calls_no_lapack_but_mjx_cholesky():
     assert _lapack_calls(_lowered("amf", "iteration")) <= MJX_OWN
 

@@ -63,6 +63,7 @@ def _entries(folder: Path) -> dict[str, bytes]:
     return {p.name.split("-")[0]: p.read_bytes() for p in folder.iterdir()}
 
 
+@pytest.mark.slow
 def test_a_second_start_loads_both_programs_and_writes_the_same_rows(cache, tmp_path, monkeypatch):
     first = _train(tmp_path / "a")
     assert sorted(_entries(cache)) == ["chunks", "init"]
@@ -80,6 +81,7 @@ def test_a_second_start_loads_both_programs_and_writes_the_same_rows(cache, tmp_
     assert len(list(cache.glob("chunks-*"))) == 2 and len(list(cache.glob("init-*"))) == 1
 
 
+@pytest.mark.slow
 def test_a_damaged_entry_is_dropped_and_jaxs_own_cache_is_not_kept_again(cache, tmp_path):
     """The damaged program compiles again, which JAX's persistent cache answers; an executable
     from there is not kept (jaxlib serialises it without its kernels), so the entry stays
@@ -92,6 +94,7 @@ def test_a_damaged_entry_is_dropped_and_jaxs_own_cache_is_not_kept_again(cache, 
     assert _train(tmp_path / "c") == first
 
 
+@pytest.mark.slow
 def test_no_room_to_keep_a_program_does_not_fail_the_run(cache, tmp_path, monkeypatch):
     def full(self, data):
         raise OSError(errno.ENOSPC, "No space left on device", str(self))
