@@ -123,6 +123,30 @@ def test_the_least_recently_used_entries_go_beyond_the_size_limit(cache, monkeyp
     assert kept == {names[0], programs.key("test", "scale=3")}
 
 
+def test_an_edited_library_file_is_a_new_key(tmp_path, monkeypatch):
+    package = tmp_path / "fakelib"
+    package.mkdir()
+    (package / "__init__.py").write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    before = programs._files_of.__wrapped__("fakelib")
+    (package / "__init__.py").write_text("X = 22\n")  # another size
+    assert programs._files_of.__wrapped__("fakelib") != before
+    assert programs._files_of.__wrapped__("no_such_library_here").endswith("absent")
+
+
+def test_a_writer_killed_long_ago_leaves_no_temporary_file(cache):
+    def lower(step):
+        return lambda: jax.jit(lambda x: x + step).lower(np.ones(2, np.float32))
+
+    programs.compiled("test", ("first",), lower(1.0))
+    stale, fresh = cache / ".test-killed.123.tmp", cache / ".test-writing.456.tmp"
+    for path in (stale, fresh):
+        path.write_bytes(b"half a program")
+    os.utime(stale, (0, 0))
+    programs.compiled("test", ("second",), lower(2.0))  # writing an entry tidies the folder
+    assert not stale.exists() and fresh.exists()
+
+
 def test_the_key_follows_the_config_jax_settings_and_shapes():
     cfg = train_mod.load_config(RUN)
     other_dir = train_mod.load_config([*RUN, "run_dir=elsewhere", "progress=lines"])
