@@ -190,10 +190,18 @@ def _load(path: Path):
         payload, in_tree, out_tree = pickle.loads(blob)
         program = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
     except Exception:  # noqa: BLE001 - another version's or a damaged entry: compile instead
-        path.unlink(missing_ok=True)
+        _tidy(path.unlink, missing_ok=True)
         return None
-    os.utime(path)  # recently used
+    _tidy(os.utime, path)  # recently used
     return program
+
+
+def _tidy(fn, *args, **kwargs) -> None:
+    """A change to the folder that a read-only one refuses: the run goes on without it."""
+    try:
+        fn(*args, **kwargs)
+    except OSError:
+        pass
 
 
 def _keep(where: Path, path: Path, program) -> None:

@@ -106,6 +106,25 @@ def test_no_room_to_keep_a_program_does_not_fail_the_run(cache, tmp_path, monkey
     assert not cache.exists() or not any(cache.iterdir())  # nothing half-written either
 
 
+def test_a_read_only_folder_still_loads_its_entries(cache, monkeypatch):
+    lower = lambda: jax.jit(lambda x: x * 3.0).lower(np.ones(2, np.float32))  # noqa: E731
+    programs.compiled("test", ("kept",), lower)
+
+    def refuse(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(os, "utime", refuse)
+    monkeypatch.setattr(Path, "unlink", refuse)
+    monkeypatch.setattr(jax.stages.Lowered, "compile", refuse)
+    out = programs.compiled("test", ("kept",), lower)(np.ones(2, np.float32))
+    np.testing.assert_array_equal(out, [3.0, 3.0])
+    (cache / programs.key("test", "kept")).write_bytes(b"damaged")
+    monkeypatch.undo()
+    monkeypatch.setattr(Path, "unlink", refuse)
+    out = programs.compiled("test", ("kept",), lower)(np.ones(2, np.float32))  # compiled anew
+    np.testing.assert_array_equal(out, [3.0, 3.0])
+
+
 def test_the_least_recently_used_entries_go_beyond_the_size_limit(cache, monkeypatch):
     def program(scale):
         return lambda: jax.jit(lambda x: x * scale).lower(np.ones(3, np.float32))
