@@ -143,14 +143,14 @@ def _reopen(cfg, like) -> tuple[object, int, int]:
     return host, done, purge
 
 
-def start(lanes_: Lanes, cfgs: list) -> tuple[object, int, list]:
+def start(lanes_: Lanes, cfgs: list, kept: str) -> tuple[object, int, list]:
     """The lanes' first state: init (each variant's directory emptied, its config.yaml
-    written), or the variants' checkpoints stacked on the variant axis (all at one
-    iteration). -> (host state, iteration, TensorBoard purge steps)."""
+    written; its program kept under `kept`, `kept_parts`), or the variants' checkpoints
+    stacked on the variant axis (all at one iteration). -> (host state, iteration,
+    TensorBoard purge steps)."""
     if not cfgs[0].resume:
         for cfg in cfgs:
             _fresh(cfg)
-        kept = kept_parts(cfgs, lanes_.values)
         host = programs.first_state(
             lanes_.init_with, lanes_.values, lanes_.keys, kept=kept, num_devices=cfgs[0].num_devices
         )
@@ -183,13 +183,12 @@ def resumes(cfgs: list) -> bool:
     return all(have)
 
 
-def start_one(trainer: trainer_lib.Trainer, cfg) -> tuple[object, int, list]:
+def start_one(trainer: trainer_lib.Trainer, cfg, kept: str) -> tuple[object, int, list]:
     """`start` for a program of one variant, which runs as a plain run does (no variant axis,
     the variant's values as constants): its rows are the plain run's, bit for bit."""
     init, keys = runner.seeds_init(trainer)
     if not cfg.resume:
         _fresh(cfg)
-        kept = programs.config_parts([cfg])
         return programs.first_state(init, keys, kept=kept, num_devices=cfg.num_devices), 0, [None]
     host, done, purge = _reopen(cfg, jax.eval_shape(init, keys))
     return host, done, [purge]

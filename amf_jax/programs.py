@@ -3,12 +3,11 @@ so that a second start of the same run neither traces nor compiles them.
 
 JAX's persistent cache (:mod:`amf_jax.compile_cache`) spares the compile, but it finds its entry
 by the lowered program, so a start with it still traces and lowers both programs. Here each
-compiled executable is kept
-(`jax.experimental.serialize_executable`) under a key of everything its trace reads: the config
-without its host keys, the arguments' shapes and dtypes, the program's name and sizes, the source
-of this package, the files of the libraries that build the physics and the networks, JAX's
-settings, XLA's flags and the devices. A change to any of them is a new key; an entry that does
-not load is compiled again.
+compiled executable is kept (`jax.experimental.serialize_executable`) under a key of
+everything its trace reads: the config without its host keys, the arguments' shapes and
+dtypes, the program's name and sizes, the source of this package, the files of the libraries
+that build the physics and the networks, JAX's settings, XLA's flags and the devices. A
+change to any of them is a new key; an entry that does not load is compiled again.
 
 The entries live in `amf_jax_programs/` inside JAX's cache folder, so they are on, moved and
 turned off (`AMF_JAX_COMPILATION_CACHE=0`) with it, and at most `MAX_BYTES` (the least recently
@@ -151,7 +150,6 @@ def compiled(name: str, parts: tuple, lower, num_devices: int = 1):
     if where is None:
         return lower().compile()
     path = where / key(name, *parts)
-    _ready_lapack()
     loaded = _load(path)
     if loaded is not None:
         return loaded
@@ -186,6 +184,7 @@ def _load(path: Path):
         blob = path.read_bytes()
     except OSError:
         return None
+    _ready_lapack()
     try:
         payload, in_tree, out_tree = pickle.loads(blob)
         program = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
@@ -224,12 +223,10 @@ def _keep(where: Path, path: Path, program) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def compile_chunks(
-    program, state, num_devices: int, env_axis: int, length: int, *args, kept: str | None = None
-):
+def compile_chunks(program, state, num_devices: int, env_axis: int, length: int, *args, kept: str):
     """`program(state, n, *args)` jitted (the state donated) and compiled for `state` as
-    `parallel.place` put it: environments (axis `env_axis`) split over `num_devices`. With
-    `kept` (`config_parts` of the run's configs) the compiled program is kept on disk and a
+    `parallel.place` put it: environments (axis `env_axis`) split over `num_devices`. The
+    compiled program is kept on disk under `kept` (`config_parts` of the run's configs), so a
     later start loads it instead of tracing (`compiled`).
 
     Returns `step(state, n) -> (state, metrics)`. A fresh and a restored state enter as host
@@ -241,20 +238,15 @@ def compile_chunks(
         placed["in_shardings"] = (*placed["in_shardings"], *replicated)
     jitted = jax.jit(program, donate_argnums=0, **placed)
     lower = lambda: jitted.lower(state, np.int32(length), *args)  # noqa: E731
-    if kept is None:
-        executable = lower().compile()
-    else:
-        parts = (kept, f"length={length} env_axis={env_axis}", signature(state, *args))
-        executable = compiled("chunks", parts, lower, num_devices)
+    parts = (kept, f"length={length} env_axis={env_axis}", signature(state, *args))
+    executable = compiled("chunks", parts, lower, num_devices)
     return lambda s, n: executable(s, n, *args)
 
 
-def first_state(init, *args, kept: str | None = None, num_devices: int = 1):
-    """`init(*args)`, jitted, fetched to the host: a run's fresh state. With `kept`, as in
-    `compile_chunks`, its compiled program is kept for the next start."""
+def first_state(init, *args, kept: str, num_devices: int = 1):
+    """`init(*args)`, jitted, fetched to the host: a run's fresh state, its compiled program
+    kept under `kept` as in `compile_chunks`."""
     jitted = jax.jit(init)
-    if kept is None:
-        return jax.device_get(jitted(*args))
     parts = (kept, signature(*args))
     program = compiled("init", parts, lambda: jitted.lower(*args), num_devices)
     return jax.device_get(program(*args))

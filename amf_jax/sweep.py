@@ -326,11 +326,13 @@ def _run_program(plan_: Plan, members, label: str, verbose, stop_after, resuming
             print(f"compiling: {label}, {len(cfgs)} variant(s) -> {top}", flush=True)
         if one:
             trainer = trainer_lib.make_trainer(base)
-            host, done, purge = lanes.start_one(trainer, base)
+            kept = programs.config_parts([base])
+            host, done, purge = lanes.start_one(trainer, base, kept)
         else:
             lanes_ = lanes.make_lanes(cfgs, [k.lstrip("+") for k in members[0]["values"]])
             trainer = lanes_.trainer
-            host, done, purge = lanes.start(lanes_, cfgs)
+            kept = lanes.kept_parts(cfgs, lanes_.values)
+            host, done, purge = lanes.start(lanes_, cfgs, kept)
         total = trainer.total_iterations
         max_chunk = runner.program_length(base.log_every, total)
         env_axis = (base.num_seeds > 1) + (not one)  # [V, S, E], [V, E], [S, E] or [E]
@@ -338,10 +340,8 @@ def _run_program(plan_: Plan, members, label: str, verbose, stop_after, resuming
         del host
         if one:
             program, args = runner.make_chunk_program(trainer, max_chunk), ()
-            kept = programs.config_parts([base])
         else:
             program, args = lanes_.program(max_chunk), (lanes_.values,)
-            kept = lanes.kept_parts(cfgs, lanes_.values)
         step = programs.compile_chunks(
             program, state, base.num_devices, env_axis, max_chunk, *args, kept=kept
         )
