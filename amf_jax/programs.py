@@ -153,9 +153,10 @@ def compiled(name: str, parts: tuple, lower, num_devices: int = 1):
     loaded = _load(path)
     if loaded is not None:
         return loaded
+    lowered = lower()
     _count_jax_cache_hits()
     hits = _jax_cache_hits[0]
-    program = lower().compile()
+    program = lowered.compile()
     # An executable that JAX loaded from its own cache serialises without its kernels (jaxlib
     # 0.10: it then fails at its first call), so only a fresh compile is kept.
     if _jax_cache_hits[0] == hits:

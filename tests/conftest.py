@@ -1,18 +1,42 @@
-"""Shared test setup: a persistent compilation cache outside the repo (AMF_JAX_TEST_CACHE),
-XLA's optimisations off in the files marked `compile_bound`, and the tiny AMF run that several
-test files check."""
+"""Shared test setup: a persistent compilation cache outside the repo (AMF_JAX_TEST_CACHE), for
+the test processes and the subprocesses they start; XLA:CPU's older fusion emitters; XLA's
+optimisations off in the files marked `compile_bound`; the tiny AMF run that several test files
+check."""
 
 import contextlib
 import os
 
 import jax
+import jaxlib
 import pytest
+
+import amf_jax
+
+# XLA:CPU's older (LLVM IR) fusion emitters for every program of the suite and its subprocesses:
+# they compile in about 60 % of the time, and without XLA's optimisations (`compile_bound`)
+# they run as fast as optimised code, where the default emitters run a Hopper iteration ≈ 25
+# times slower (docs/testing.md, "Compile settings"). The CLI keeps XLA's
+# defaults. Rounding differs between the two, so a comparison in the suite compiles both of
+# its sides here. Only with the jaxlib versions amf_jax checked its own CPU flag with (XLA
+# aborts on a flag it does not know); a setting in XLA_FLAGS wins.
+EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters"
+if jaxlib.__version__.startswith(amf_jax.FLAG_JAXLIB) and EMITTERS_FLAG not in os.environ.get(
+    "XLA_FLAGS", ""
+):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {EMITTERS_FLAG}=false".strip()
 
 _CACHE = os.environ.get("AMF_JAX_TEST_CACHE", os.path.expanduser("~/.cache/amf_jax/jax_cache"))
 os.makedirs(_CACHE, exist_ok=True)
-jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+# Every program is kept, however quick its compile: the suite's processes (two workers and the
+# CLI runs they start, which inherit these variables) compile many of the same small ones.
+_CACHE_SETTINGS = {
+    "jax_compilation_cache_dir": _CACHE,
+    "jax_persistent_cache_min_compile_time_secs": 0.0,
+    "jax_persistent_cache_min_entry_size_bytes": 0,
+}
+for _name, _value in _CACHE_SETTINGS.items():
+    jax.config.update(_name, _value)
+    os.environ[_name.upper()] = str(_value)
 
 
 _FLAG, _VAR = "jax_disable_most_optimizations", "JAX_DISABLE_MOST_OPTIMIZATIONS"
@@ -30,10 +54,9 @@ def fast_compile():
     """XLA's optimisation passes off (`jax_disable_most_optimizations`) for what compiles
     inside, and for the subprocesses started meanwhile (JAX_DISABLE_MOST_OPTIMIZATIONS).
 
-    For tests that compile much and run little: on this 2-core CPU a smoke AMF iteration then
-    compiles in about 60 % of the time, but runs ≈ 28 times slower (0.6 → 17 s for 8
-    iterations), so tests that run whole CLI runs stay optimised. The semantics are XLA's
-    either way; sides that a test compares must compile under the same setting."""
+    For tests that compile much: with the older emitters (EMITTERS_FLAG) a Hopper smoke AMF
+    iteration then traces and compiles in 19 s instead of 29 s, and runs as fast. The
+    semantics are XLA's either way; sides that a test compares compile under one setting."""
     old = jax.config.read(_FLAG)
     jax.config.update(_FLAG, True)
     try:
@@ -44,6 +67,15 @@ def fast_compile():
         jax.config.update(_FLAG, old)
 
 
+@pytest.fixture(scope="session")
+def default_emitters_env():
+    """This environment for a subprocess that compiles with XLA:CPU's default fusion emitters,
+    the CLI's (EMITTERS_FLAG dropped), and imports the test modules."""
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(EMITTERS_FLAG)]
+    path = [os.path.dirname(__file__), *filter(None, [os.environ.get("PYTHONPATH")])]
+    return {**os.environ, "XLA_FLAGS": " ".join(flags), "PYTHONPATH": os.pathsep.join(path)}
+
+
 @pytest.fixture
 def x64():
     """float64 (`jax_enable_x64`) for the duration of one test, restored afterwards."""
@@ -51,13 +83,6 @@ def x64():
     jax.config.update("jax_enable_x64", True)
     yield
     jax.config.update("jax_enable_x64", previous)
-
-
-@pytest.fixture(scope="session")
-def unoptimised():
-    """`fast_compile`, for a test that turns XLA's optimisations off for some of its programs
-    only (the others run long enough to need them)."""
-    return fast_compile
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -2,6 +2,8 @@
 of test_meta.py and test_center.py, and the meta-objective and its α-gradient as compiled
 programs (op by op, J's few hundred operations would each compile on their first call)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,11 +15,13 @@ objective = jax.jit(meta.meta_objective, static_argnums=4)
 grad = jax.jit(jax.grad(meta.meta_objective), static_argnums=4)
 
 
+@functools.cache  # one spec per problem, so `objective` and `grad` compile once for it
 def make(seed: int = 0, dead_input: bool = False, inputs=(2.0, 0.0), **spec_kw):
     """A small meta problem: intrinsic inputs ~ N(inputs[1], inputs[0]²) [K, T, E], the
     MetaSpec's other fields from `spec_kw`. With `dead_input`, observation 0 is always 0 (as
     a constant observation is once normalised), so the first layer's weights from it have
-    had exactly zero gradients and Adam's second moments there are exactly 0."""
+    had exactly zero gradients and Adam's second moments there are exactly 0. Built under x64
+    (its callers' fixture)."""
     t, e, o, a, k = 16, 4, 3, 2, 2
     rng = np.random.default_rng(seed)
     net = networks.make_policy(o, a, (8, 8))

@@ -15,6 +15,8 @@ from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 from amf_jax.intrinsic import amf
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 OBS, A, T, E = 3, 2, 6, 4
 
 
@@ -71,12 +73,11 @@ def test_decomposition_sums_to_rj_and_matches_scipy():
 
 
 @pytest.mark.slow
-def test_q_stays_interior_on_hopper_warmup_data_with_the_phase_schedule(unoptimised):
+def test_q_stays_interior_on_hopper_warmup_data_with_the_phase_schedule():
     """Two warm-up rollouts of real Hopper (16 envs x 128 steps), then two model phases at
     the paper's model sizes (2048 samples, 4 epochs of 64) from the same buffer. With the
     authors' schedule q stays interior; with the first version's (EM at every step) it
-    collapses to one-hot in the first phase, as it did in the committed runs. Init and the
-    model phases compile without XLA's optimisations, the rollout (4096 steps) with them."""
+    collapses to one-hot in the first phase, as it did in the committed runs."""
     over = [
         "env=hopper",
         "method=amf",
@@ -88,8 +89,7 @@ def test_q_stays_interior_on_hopper_warmup_data_with_the_phase_schedule(unoptimi
         "method.model.epochs=4",
     ]
     base = trainer_lib.make_trainer(train_mod.load_config(over))
-    with unoptimised():
-        state = jax.jit(base.init)(jax.random.PRNGKey(0))
+    state = jax.jit(base.init)(jax.random.PRNGKey(0))
     fresh = state.intrinsic  # the schedule changes no initial value (models, q)
     rollout = jax.jit(base.phases.rollout)
     for key in jax.random.split(jax.random.PRNGKey(1), 2):
@@ -105,8 +105,7 @@ def test_q_stays_interior_on_hopper_warmup_data_with_the_phase_schedule(unoptimi
         model = jax.jit(trainer.phases.model)
         mins = []
         for key in jax.random.split(jax.random.PRNGKey(5), 2):
-            with unoptimised():
-                s, metrics = model(s, key)
+            s, metrics = model(s, key)
             mins.append(float(jnp.min(s.intrinsic.q)))
             np.testing.assert_allclose(metrics["model/q"], s.intrinsic.q)
         min_q[schedule] = mins

@@ -1,12 +1,10 @@
 """examples/quickstart.py runs as a user would run it and does what it says (issue 21)."""
 
-import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
-import jax
 import pytest
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "quickstart.py"
@@ -16,11 +14,6 @@ pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisat
 
 @pytest.mark.slow
 def test_quickstart_trains_takes_the_meta_gradient_and_plots_alpha(tmp_path):
-    env = {
-        **os.environ,
-        "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir or "",
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
-    }
     out = tmp_path / "alpha.png"
     proc = subprocess.run(
         [sys.executable, str(EXAMPLE), "--iterations", "5", "--out", str(out)],
@@ -28,7 +21,6 @@ def test_quickstart_trains_takes_the_meta_gradient_and_plots_alpha(tmp_path):
         text=True,
         timeout=1500,
         cwd=tmp_path,
-        env=env,
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     match = re.fullmatch(r"alpha (\S+)  grad_alpha_J (\S+)  plot (\S+)", proc.stdout.strip())

@@ -31,7 +31,7 @@ from amf_jax import logging as log_lib
 from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 
-pytestmark = pytest.mark.slow  # every case runs whole trainers
+pytestmark = [pytest.mark.slow, pytest.mark.compile_bound]  # every case runs whole trainers
 
 # tests/test_runs.py's config: 2 warm-up + 20 training iterations, chunks of 2, a checkpoint at
 # every chunk boundary (2, 4, ..., 22), the last 3 kept.
@@ -307,7 +307,6 @@ def test_sigint_twice_from_outside_is_one_line_and_resume_goes_on(reference, lik
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=_cli_env(),
     )
     for line in proc.stdout:
         if line.startswith("it 8/"):
@@ -324,23 +323,12 @@ def test_sigint_twice_from_outside_is_one_line_and_resume_goes_on(reference, lik
     assert _rows(run_dir) == _rows(reference)
 
 
-def _cli_env() -> dict:
-    """This environment with the suite's persistent compile cache (tests/test_runs.py's)."""
-    return {
-        **os.environ,
-        "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir,
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
-        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-    }
-
-
 def _cli(*args, timeout=300) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "amf_jax.train", *args],
         capture_output=True,
         text=True,
         timeout=timeout,
-        env=_cli_env(),
     )
 
 

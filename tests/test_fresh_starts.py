@@ -3,6 +3,9 @@
 last exactly `LENGTH` steps (the time limit), so the number of episodes per iteration is known.
 """
 
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,6 +13,8 @@ import pytest
 from brax import envs as brax_envs
 
 from amf_jax import envs
+
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
 
 LENGTH = 3  # steps per episode
 
@@ -142,17 +147,36 @@ def _first_resets(env, refresh: bool):
     return jax.device_get(jax.jit(run)(keys, jax.random.PRNGKey(1)))
 
 
-@pytest.mark.parametrize("name", ["toy", pytest.param("hopper", marks=pytest.mark.slow)])
-def test_the_jitted_physics_reset_gives_the_states_of_the_plain_one(name, unoptimised):
-    """`make_env`'s stack against the same wrappers over the bare env (the stack before
-    PhysicsReset), bit for bit: the first states, their pools and every info field, and on
-    the toy env a refresh of the pools too (on Hopper the first reset only: each program
-    compiles MJX's reset, without XLA's optimisations on both sides)."""
+def _jitted_against_plain(name: str) -> None:
     env = envs.make_env(name, episode_length=LENGTH, reset_pool=2)
     plain = envs.EpisodeWrapper(env.unwrapped, LENGTH)
     plain = envs.AutoResetWrapper(envs.DelayedRewardWrapper(plain, 40), 2)
     refresh = name == "toy"
-    with unoptimised():
-        got, want = _first_resets(env, refresh), _first_resets(plain, refresh)
+    got, want = _first_resets(env, refresh), _first_resets(plain, refresh)
     jax.tree.map(np.testing.assert_array_equal, got, want)
     assert len(jax.tree.leaves(got)) > 10 and np.ptp(got.info["reset/obs"]) > 0
+
+
+def test_the_jitted_physics_reset_gives_the_states_of_the_plain_one_on_toy():
+    """`make_env`'s stack against the same wrappers over the bare env (the stack before
+    PhysicsReset), bit for bit: the first states, their pools and every info field, and a
+    refresh of the pools."""
+    _jitted_against_plain("toy")
+
+
+@pytest.mark.slow
+def test_the_jitted_physics_reset_gives_the_states_of_the_plain_one_on_hopper(
+    default_emitters_env,
+):
+    """As on toy, the first reset only (each program compiles MJX's reset, without XLA's
+    optimisations on both sides), in a process with XLA:CPU's default emitters: the CLI's. The
+    suite's older emitters round the two programs apart (4 of 108 floats, by ≈ 5e-10)."""
+    code = "import test_fresh_starts as t; t._jitted_against_plain('hopper')"
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=default_emitters_env,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]

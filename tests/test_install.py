@@ -10,7 +10,6 @@ import sys
 import zipfile
 from pathlib import Path
 
-import jax
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -57,8 +56,6 @@ def installed(tmp_path_factory):
     env = {
         **os.environ,
         "PYTHONPATH": str(site),  # before the editable install of this checkout
-        "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir or "",
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
     }
     env.pop("AMF_JAX_CONFIG_DIR", None)
     work = tmp / "elsewhere"

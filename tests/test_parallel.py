@@ -12,7 +12,6 @@ import subprocess
 import sys
 import textwrap
 
-import jax
 import numpy as np
 import pytest
 
@@ -43,12 +42,7 @@ SCRIPT = textwrap.dedent(
 
 
 def test_two_devices_match_one_device(request):
-    env = {
-        **os.environ,  # the persistent cache of conftest.py serves the subprocess too
-        "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir,
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
-        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-    }
+    env = dict(os.environ)  # with conftest.py's persistent cache, which serves it too
     env["XLA_FLAGS"] = (
         env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     ).strip()

@@ -10,7 +10,6 @@ import shutil
 import subprocess
 import sys
 
-import jax
 import numpy as np
 import pytest
 import test_install
@@ -23,15 +22,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.compile_bound]  # as test_install: o
 XDIST_GROUP = test_install.XDIST_GROUP
 installed, installed_run = test_install.installed, test_install.installed_run
 HOPPER_BODIES = ("torso", "thigh", "leg", "foot")
-
-
-def _env() -> dict:
-    return {
-        **os.environ,
-        "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir,
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
-        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-    }
 
 
 def _chromium() -> str | None:
@@ -51,7 +41,6 @@ def rendered(tmp_path_factory, installed_run):
         capture_output=True,
         text=True,
         timeout=600,
-        env=_env(),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return run_dir, page, proc.stdout

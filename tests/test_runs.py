@@ -12,7 +12,6 @@ tests/test_install.py (a CLI training run) cover.
 import contextlib
 import io
 import json
-import os
 import shutil
 import signal
 import struct
@@ -28,6 +27,8 @@ from amf_jax import logging as log_lib
 from amf_jax import train as train_mod
 from amf_jax import trainer as trainer_lib
 
+pytestmark = pytest.mark.compile_bound  # conftest.fast_compile: XLA's optimisations off
+
 # checkpoint_minutes=0: a checkpoint at every chunk boundary, not every 5 minutes.
 STEPS = 20 * 128  # env steps of the 20 training iterations
 ARGS = ["env=toy", "method=amf", "preset=smoke", f"total_steps={STEPS}", "checkpoint_minutes=0"]
@@ -41,16 +42,6 @@ CLOSE = {
     "model/nll": (1e-3, 0),
 }
 WALL_CLOCK = ("sps", "compile_s")  # differ between any two runs; every other field must not
-
-
-def _env() -> dict:
-    cache = jax.config.jax_compilation_cache_dir
-    return {
-        **os.environ,
-        "JAX_COMPILATION_CACHE_DIR": cache,
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
-        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-    }
 
 
 def _cli(*args, after_chunk=None) -> subprocess.CompletedProcess:
@@ -77,7 +68,6 @@ def _interrupt(run_dir, sig: int, after_iteration: int, *extra) -> tuple[int, st
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=_env(),
     )
     for line in proc.stdout:
         if line.startswith(f"it {after_iteration}/"):

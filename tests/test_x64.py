@@ -9,7 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jax
 import pytest
 
 README = Path(__file__).resolve().parent.parent / "README.md"
@@ -26,12 +25,7 @@ def _snippet() -> str:
 
 def _run_x64(code: str) -> dict:
     """Run `code` with x64 on in a fresh interpreter; it prints one JSON line last."""
-    env = {
-        **os.environ,
-        "JAX_ENABLE_X64": "1",
-        "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir or "",
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
-    }
+    env = {**os.environ, "JAX_ENABLE_X64": "1"}
     proc = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=1200, env=env
     )
