@@ -13,9 +13,9 @@ import pytest
 import amf_jax
 
 # XLA:CPU's older (LLVM IR) fusion emitters for every program of the suite and its subprocesses:
-# they compile in about 60 % of the time, and without XLA's optimisations (`compile_bound`)
-# they run as fast as optimised code, where the default emitters run a Hopper iteration ≈ 25
-# times slower (docs/testing.md, "Compile settings"). The CLI keeps XLA's
+# without XLA's optimisations (`compile_bound`) they compile in about 60 % of the default
+# emitters' time, and the code runs almost as fast as optimised code, where the default
+# emitters' takes 36 times as long (docs/testing.md, "Compile settings"). The CLI keeps XLA's
 # defaults. Rounding differs between the two, so a comparison in the suite compiles both of
 # its sides here. Only with the jaxlib versions amf_jax checked its own CPU flag with (XLA
 # aborts on a flag it does not know); a setting in XLA_FLAGS wins.
@@ -54,9 +54,9 @@ def fast_compile():
     """XLA's optimisation passes off (`jax_disable_most_optimizations`) for what compiles
     inside, and for the subprocesses started meanwhile (JAX_DISABLE_MOST_OPTIMIZATIONS).
 
-    For tests that compile much: with the older emitters (EMITTERS_FLAG) a Hopper smoke AMF
-    iteration then traces and compiles in 19 s instead of 29 s, and runs as fast. The
-    semantics are XLA's either way; sides that a test compares compile under one setting."""
+    With the older emitters (EMITTERS_FLAG) a Hopper smoke AMF iteration then traces and
+    compiles in 21.5 s instead of 46.6 s optimised, and runs almost as fast. The semantics are
+    XLA's either way; sides that a test compares compile under one setting."""
     old = jax.config.read(_FLAG)
     jax.config.update(_FLAG, True)
     try:
