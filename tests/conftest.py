@@ -67,10 +67,10 @@ def fast_compile():
         jax.config.update(_FLAG, old)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def default_emitters_env():
-    """This environment for a subprocess that compiles with XLA:CPU's default fusion emitters,
-    the CLI's (EMITTERS_FLAG dropped), and imports the test modules."""
+    """The test's environment for a subprocess that compiles with XLA:CPU's default fusion
+    emitters, the CLI's (EMITTERS_FLAG dropped), and imports the test modules."""
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(EMITTERS_FLAG)]
     path = [os.path.dirname(__file__), *filter(None, [os.environ.get("PYTHONPATH")])]
     return {**os.environ, "XLA_FLAGS": " ".join(flags), "PYTHONPATH": os.pathsep.join(path)}
