@@ -1,6 +1,7 @@
 """The trainer's state and its static spec: `TrainState`, the rollout's `Trajectory`, the
 `Spec` every phase takes first (built by `make_spec`), and a fresh state from `init`."""
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -65,13 +66,26 @@ class Trajectory(NamedTuple):
 
 
 def make_env(env_cfg: config_lib.EnvConfig):
-    """The single delayed environment an EnvConfig describes (callers vmap it)."""
-    return envs.make_env(
+    """The single delayed environment an EnvConfig describes (callers vmap it): one object per
+    process for each set of its physics values, so that every trainer built on it shares its
+    jitted physics reset (`envs.PhysicsReset`, traced once)."""
+    return _env(
         env_cfg.name,
-        delay=env_cfg.delay,
-        episode_length=env_cfg.episode_length,
-        solver_iterations=env_cfg.solver_iterations,
-        ls_iterations=env_cfg.ls_iterations,
+        env_cfg.delay,
+        env_cfg.episode_length,
+        env_cfg.solver_iterations,
+        env_cfg.ls_iterations,
+    )
+
+
+@functools.cache
+def _env(name: str, delay: int, episode_length: int, solver_iterations: int, ls_iterations: int):
+    return envs.make_env(
+        name,
+        delay=delay,
+        episode_length=episode_length,
+        solver_iterations=solver_iterations,
+        ls_iterations=ls_iterations,
     )
 
 
