@@ -22,17 +22,17 @@ CPU_XLA_FLAG = "--xla_cpu_copy_insertion_use_region_analysis=true"
 FLAG_JAXLIB = ("0.10.",)
 
 
-def xla_flags_with_defaults(environ, jaxlib_version: str) -> str | None:
-    """XLA_FLAGS with CPU_XLA_FLAG added, or None to leave XLA_FLAGS as it is (opted out,
-    an untested jaxlib, or the user set the flag)."""
+def xla_flags_with_defaults(environ, jaxlib_version: str, flag: str = CPU_XLA_FLAG) -> str | None:
+    """XLA_FLAGS with `flag` added, or None to leave XLA_FLAGS as it is (opted out, an
+    untested jaxlib, or the user set the flag)."""
     flags = environ.get("XLA_FLAGS", "")
     if environ.get("AMF_JAX_XLA_DEFAULTS", "1") == "0" or not jaxlib_version.startswith(
         FLAG_JAXLIB
     ):
         return None
-    if CPU_XLA_FLAG.split("=")[0] in flags:
+    if flag.split("=")[0] in flags:
         return None
-    return f"{flags} {CPU_XLA_FLAG}".strip()
+    return f"{flags} {flag}".strip()
 
 
 def _jaxlib_version() -> str:

@@ -69,24 +69,16 @@ def make_env(env_cfg: config_lib.EnvConfig):
     """The single delayed environment an EnvConfig describes (callers vmap it): one object per
     process for each set of its physics values, so that every trainer built on it shares its
     jitted physics reset (`envs.PhysicsReset`, traced once)."""
-    return _env(
+    return _shared_env(
         env_cfg.name,
-        env_cfg.delay,
-        env_cfg.episode_length,
-        env_cfg.solver_iterations,
-        env_cfg.ls_iterations,
+        delay=env_cfg.delay,
+        episode_length=env_cfg.episode_length,
+        solver_iterations=env_cfg.solver_iterations,
+        ls_iterations=env_cfg.ls_iterations,
     )
 
 
-@functools.cache
-def _env(name: str, delay: int, episode_length: int, solver_iterations: int, ls_iterations: int):
-    return envs.make_env(
-        name,
-        delay=delay,
-        episode_length=episode_length,
-        solver_iterations=solver_iterations,
-        ls_iterations=ls_iterations,
-    )
+_shared_env = functools.cache(envs.make_env)
 
 
 class Spec(NamedTuple):

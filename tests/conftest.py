@@ -17,13 +17,13 @@ import amf_jax
 # emitters' time, and the code runs almost as fast as optimised code, where the default
 # emitters' takes 36 times as long (docs/testing.md, "Compile settings"). The CLI keeps XLA's
 # defaults. Rounding differs between the two, so a comparison in the suite compiles both of
-# its sides here. Only with the jaxlib versions amf_jax checked its own CPU flag with (XLA
-# aborts on a flag it does not know); a setting in XLA_FLAGS wins.
+# its sides here. Added as amf_jax adds its own CPU flag: only with the jaxlib versions it was
+# checked with (XLA aborts on a flag it does not know), a setting in XLA_FLAGS wins, and
+# AMF_JAX_XLA_DEFAULTS=0 leaves XLA_FLAGS alone.
 EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters"
-if jaxlib.__version__.startswith(amf_jax.FLAG_JAXLIB) and EMITTERS_FLAG not in os.environ.get(
-    "XLA_FLAGS", ""
-):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {EMITTERS_FLAG}=false".strip()
+_flags = amf_jax.xla_flags_with_defaults(os.environ, jaxlib.__version__, f"{EMITTERS_FLAG}=false")
+if _flags is not None:
+    os.environ["XLA_FLAGS"] = _flags
 
 _CACHE = os.environ.get("AMF_JAX_TEST_CACHE", os.path.expanduser("~/.cache/amf_jax/jax_cache"))
 os.makedirs(_CACHE, exist_ok=True)
