@@ -155,15 +155,17 @@ BETA_GRID = (0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 SELECTION_SEEDS = ("seed=100", "num_seeds=5")
 
 
-def _beta_sweeps(prefix: str, seeds, betas, methods) -> dict[str, tuple[str, ...]]:
+def _beta_sweeps(prefix: str, seeds, betas, methods, extra=()) -> dict[str, tuple[str, ...]]:
     """One sweep `<prefix>_<env>_<method>` per env (Hopper, Walker2d) and method: every β of
-    `betas` a variant beside the seeds (`seeds`: the seed and num_seeds overrides)."""
+    `betas` a variant beside the seeds (`seeds`: the seed and num_seeds overrides), with the
+    method's keys `extra` (overrides after `method=`)."""
     return {
         f"{prefix}_{env}_{method}": (
             "-m",
             *merge_overrides(PAPER, seeds),
             f"env={env}",
             f"method={method}",
+            *extra,
             "env.beta=" + ",".join(str(b) for b in betas),
         )
         for env in ("hopper", "walker2d")
@@ -245,6 +247,24 @@ CENTER.update(
     }
 )
 SWEEPS.update(CENTER)
+# c = 1 changes the behaviour (Hopper at 3M: no episode reaches the time limit), so the issue's
+# second step: section 6's β grid for centred AMF (c = 1, w = 1) and centred Surprise (seeds
+# 100-104, 1M, BETA_GRID; `cbeta_<env>_<method>`), and the chosen β rerun on seeds 0-9 at the 3M
+# protocol (`centred_<env>_<method>_chosen_beta`), beside `center_<env>_*` and
+# `<env>_ppo_3m_gpu` on their platform.
+CENTER_BETA = _beta_sweeps(
+    "cbeta", SELECTION_SEEDS, BETA_GRID, ("amf", "surprise"), extra=("method.center=1",)
+)
+SWEEPS.update(CENTER_BETA)
+for _sweep in CENTER_BETA:
+    _, _env, _method = _sweep.split("_")
+    EXPERIMENTS[f"centred_{_env}_{_method}_3m"] = (
+        *PROTOCOL,
+        f"env={_env}",
+        f"method={_method}",
+        "method.center=1",
+    )
+    CHOSEN[f"centred_{_env}_{_method}_chosen_beta"] = (_sweep, f"centred_{_env}_{_method}_3m")
 
 
 def select_variant(sweep_dir: Path, seeds=None) -> dict:

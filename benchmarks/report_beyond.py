@@ -23,6 +23,7 @@ from pathlib import Path
 
 import experiments  # benchmarks/ is the script's directory
 import numpy as np
+import report_beta
 import report_claims
 import report_data as data
 import report_stats
@@ -30,13 +31,23 @@ import report_tables
 
 from amf_jax import plot as plot_lib
 
-# budget -> (label, the sweeps' prefix, the PPO run of the same platform: `{env}` filled in)
+# budget -> (label, the sweeps' prefix, the arms that are plain runs of the same platform: arm ->
+# run, `{env}` filled in). The centred arms at their chosen β (`experiments_table.CENTER_BETA`'s
+# grids select it) run at the 3M protocol only.
 BUDGETS = {
-    "3m": ("3M", "center", "{env}_ppo_3m_gpu"),
-    "1m": ("1M", "center1m", "{env}_ppo_gpu"),
+    "3m": (
+        "3M",
+        "center",
+        {
+            "ppo": "{env}_ppo_3m_gpu",
+            "amf_c1_chosen": "centred_{env}_amf_chosen_beta",
+            "surprise_c1_chosen": "centred_{env}_surprise_chosen_beta",
+        },
+    ),
+    "1m": ("1M", "center1m", {"ppo": "{env}_ppo_gpu"}),
 }
 ENVS = ("hopper", "walker2d")
-# arm -> (label, sweep suffix or None for PPO, the variant's swept values)
+# arm -> (label, method or None for PPO, the variant's swept values; {} for a plain run)
 ARMS = {
     "amf_c0_w1": ("AMF, c = 0, w = 1 (the paper)", "amf", {"center": 0.0, "ensemble_weight": 1.0}),
     "amf_c0_w0": ("AMF, c = 0, w = 0", "amf", {"center": 0.0, "ensemble_weight": 0.0}),
@@ -45,24 +56,37 @@ ARMS = {
     "surprise_c0": ("Surprise, c = 0 (the paper)", "surprise", {"center": 0.0}),
     "surprise_c1": ("Surprise, c = 1 (centred)", "surprise", {"center": 1.0}),
     "ppo": ("PPO", None, {}),
+    "amf_c1_chosen": ("AMF, c = 1, w = 1 (centred), chosen β", "amf", {}),
+    "surprise_c1_chosen": ("Surprise, c = 1 (centred), chosen β", "surprise", {}),
 }
-# (claim, the arm in the role of "AMF", the others): the verdicts of report_claims.claims_table.
+# (claim, the arm in the role of "AMF", the others, and for the plain sentence on whether the
+# paper's claim holds: (where, its "AMF", its others) or None): the verdicts of
+# report_claims.claims_table.
 CLAIMS = (
     (
         "centred AMF (c = 1, w = 1) top-level against centred Surprise, PPO and uncentred AMF",
         "amf_c1_w1",
         ("surprise_c1", "ppo", "amf_c0_w1"),
+        ("", "centred AMF", "centred Surprise, PPO and uncentred AMF"),
     ),
     (
         "centred: w = 1 (eq. 15's ensemble term) beats w = 0 (progress alone)",
         "amf_c1_w1",
         ("amf_c1_w0",),
-    ),  # fmt: skip
+        None,
+    ),
     (
         "uncentred: w = 1 (eq. 15's ensemble term) beats w = 0 (progress alone)",
         "amf_c0_w1",
         ("amf_c0_w0",),
-    ),  # fmt: skip
+        None,
+    ),
+    (
+        "centred, each at its chosen β: AMF top-level against Surprise and PPO",
+        "amf_c1_chosen",
+        ("surprise_c1_chosen", "ppo"),
+        (", each at its chosen β", "centred AMF", "centred Surprise and PPO"),
+    ),
 )
 # Env steps at which α's trajectory is read (Fig. 3a: α rises to ≈ 5, holds to 0.4M steps,
 # then falls monotonically to large negative values), those a run reached.
@@ -70,12 +94,16 @@ ALPHA_STEPS = (100_000, 400_000, 1_000_000, 2_000_000, 3_000_000)
 
 
 class Arm:
-    """One arm's run: `name` (`sweep/i` for a variant, as under runs/), its flat config and
-    rows, its wall.json (a variant's is its sweep's), and whether it finished."""
+    """One arm's run: `name` (`sweep/i` for a variant, as under runs/), its label (ARMS's, with
+    the β of a chosen-β arm), its flat config and rows, its wall.json (a variant's is its
+    sweep's), and whether it finished."""
 
-    def __init__(self, runs: Path, name: str, finished: bool):
+    def __init__(self, runs: Path, key: str, name: str, finished: bool):
         self.name = name
         self.config, self.rows = plot_lib.load_run(runs / name)
+        self.label = ARMS[key][0]
+        if key.endswith("_chosen"):
+            self.label += f" = {self.config.get('env.beta', float('nan')):g}"
         top = runs / name.split("/")[0]
         self.wall = data.read_wall(top) if "/" in name else data.read_wall(runs / name)
         self.finished = finished and bool(self.wall.get("finished", False))
@@ -101,20 +129,33 @@ def _variant(runs: Path, sweep: str, values: dict) -> tuple[str, bool] | None:
     return None
 
 
+def budget_arms(budget: str) -> list[str]:
+    """The arms of ARMS that `budget` has: the sweeps' variants and its plain runs."""
+    plain = BUDGETS[budget][2]
+    return [key for key, (_, _, values) in ARMS.items() if values or key in plain]
+
+
+def budget_claims(budget: str) -> list[tuple]:
+    """The claims of CLAIMS whose arms `budget` has."""
+    has = set(budget_arms(budget))
+    return [c for c in CLAIMS if {c[1], *c[2]} <= has]
+
+
 def find_arms(runs: Path, env: str, budget: str) -> dict[str, Arm]:
     """The arms present for `env` at `budget`: each from its whole run, else from the run of
     the same name with `_part` (stopped part-way), else absent."""
-    _, prefix, ppo = BUDGETS[budget]
+    _, prefix, plain = BUDGETS[budget]
     found = {}
-    for key, (_, method, values) in ARMS.items():
+    for key in budget_arms(budget):
+        _, method, values = ARMS[key]
         for suffix in ("", "_part"):
-            if method is None:
-                name = ppo.format(env=env) + suffix
+            if key in plain:
+                name = plain[key].format(env=env) + suffix
                 hit = (name, True) if plot_lib.metrics_path(runs / name) else None
             else:
                 hit = _variant(runs, f"{prefix}_{env}_{method}{suffix}", values)
             if hit:
-                found[key] = Arm(runs, *hit)
+                found[key] = Arm(runs, key, *hit)
                 break
     return found
 
@@ -178,7 +219,7 @@ def arms_table(arms: dict[str, Arm]) -> tuple[str, int]:
         finals = data.returns_at(arm.rows)
         learns = arm.config.get("method.fusion") == "alpha" and ARMS[key][1] == "amf"
         cells = [
-            ARMS[key][0],
+            arm.label,
             f"`{arm.name}`",
             str(int(np.isfinite(finals).sum())),
             f"{data.reached(arm.rows):,}",
@@ -195,14 +236,14 @@ def arms_table(arms: dict[str, Arm]) -> tuple[str, int]:
     return "\n".join(lines), common
 
 
-def claim_rows(arms: dict[str, Arm], label: str) -> list[tuple[str, str]]:
-    """(table row, verdict) per claim: report_claims.claims_table's columns and rules
+def claim_rows(arms: dict[str, Arm], label: str, budget: str) -> list[tuple[str, str]]:
+    """(table row, verdict) per claim of CLAIMS: report_claims.claims_table's columns and rules
     (supported: the first arm better than every other at p < 0.05; partly: than some; not
     supported: than none), at the env steps every arm of the row reached; not run where an arm
     is missing or not finished (the comparisons made so far still shown); mixed platforms where
-    the arms' devices differ."""
+    the arms' devices differ. Only the claims whose arms `budget` has."""
     out = []
-    for claim, first, others in CLAIMS:
+    for claim, first, others, _ in budget_claims(budget):
         text = f"Beyond the paper, {label}: {claim}"
         names = [first, *others]
         present = [k for k in names if k in arms]
@@ -217,7 +258,7 @@ def claim_rows(arms: dict[str, Arm], label: str) -> list[tuple[str, str]]:
             out.append((f"| {text} | {platform} | | | {missing} | **not run** |", "not run"))
             continue
         rows = {k: arms[k].rows for k in (first, *made)}
-        common, ref, cells, wins = report_claims.compare(rows, first, made, lambda k: ARMS[k][0])
+        common, ref, cells, wins = report_claims.compare(rows, first, made, lambda k: arms[k].label)
         stopped = [k for k in (first, *made) if not arms[k].finished]
         if len(made) < len(others) or stopped:
             why = [missing] if len(made) < len(others) else []
@@ -229,7 +270,7 @@ def claim_rows(arms: dict[str, Arm], label: str) -> list[tuple[str, str]]:
         out.append(
             (
                 f"| {text} | {platform} | {common:,} | "
-                + f"{ARMS[first][0]} {report_stats.mean_std(ref)} | "
+                + f"{arms[first].label} {report_stats.mean_std(ref)} | "
                 + "<br>".join(cells)
                 + f" | **{verdict}** |",
                 verdict,
@@ -238,14 +279,15 @@ def claim_rows(arms: dict[str, Arm], label: str) -> list[tuple[str, str]]:
     return out
 
 
-def answer(verdict: str) -> str:
-    """The plain sentence on the first claim's verdict (does the paper's claim hold?)."""
+def answer(verdict: str, first: str, others: str) -> str:
+    """The plain answer to whether the paper's claim holds, from a claim's verdict: is `first`
+    above each of `others`?"""
     if verdict == "supported":
-        return "yes: centred AMF is above centred Surprise, PPO and uncentred AMF (p < 0.05)"
+        return f"yes: {first} is above {others} (p < 0.05)"
     if verdict == "partly":
-        return "partly: centred AMF is above some of centred Surprise, PPO and uncentred AMF"
+        return f"partly: {first} is above some of {others}"
     if verdict == "not supported":
-        return "no: centred AMF is above none of centred Surprise, PPO and uncentred AMF"
+        return f"no: {first} is above none of {others}"
     return f"not decided ({verdict}: the runs that would decide it are not all whole)"
 
 
@@ -256,19 +298,32 @@ def section(runs: Path, env: str, budget: str) -> str:
     if not set(arms) - {"ppo"}:  # PPO's run may be there from an earlier section
         return f"{label}: not run."
     table, _ = arms_table(arms)
-    rows = claim_rows(arms, label)
+    rows = claim_rows(arms, label, budget)
     header = ["claim", "platform", "at env steps", "AMF", "AMF − other (95 % CI), p", "verdict"]
     claims = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     claims += [row for row, _ in rows]
-    absent = [ARMS[k][0] for k in ARMS if k not in arms]
-    note = f"\n\nNot run: {', '.join(absent)}." if absent else ""
-    plain = (
-        f"Does taking the survival reward out make the paper's claim hold ({label})? "
-        f"{answer(rows[0][1])}."
-    )
-    return table + note + "\n\n" + "\n".join(claims) + "\n\n" + plain
+    absent = [ARMS[k][0] for k in budget_arms(budget) if k not in arms]
+    note = f"\n\nNot run: {'; '.join(absent)}." if absent else ""
+    plain = []
+    for (*_, asked), (_, verdict) in zip(budget_claims(budget), rows, strict=True):
+        if asked:
+            where, first, others = asked
+            question = "Does taking the survival reward out make the paper's claim hold"
+            plain.append(f"{question} ({label}{where})? {answer(verdict, first, others)}.")
+    return table + note + "\n\n" + "\n".join(claims) + "\n\n" + "\n\n".join(plain)
+
+
+def beta_section(runs: Path, env: str) -> str:
+    """The text between `<!-- table:beyond_<env>_beta -->` and `<!-- /table -->`: the centred
+    β grids (`cbeta_<env>_amf`, `cbeta_<env>_surprise`), the β each selects in bold."""
+    sweeps = [f"cbeta_{env}_{method}" for method in ("amf", "surprise")]
+    if not any((runs / sweep / experiments.SWEEP_FILE).exists() for sweep in sweeps):
+        return f"{env.capitalize()}: the centred β grids have not run."
+    return report_beta.sweep_table(sweeps, runs)
 
 
 def tables(runs: Path) -> dict[str, str]:
-    """marker -> text, for every env and budget."""
-    return {f"beyond_{env}_{b}": section(runs, env, b) for env in ENVS for b in BUDGETS}
+    """marker -> text, for every env and budget, and every env's centred β grids."""
+    out = {f"beyond_{env}_{b}": section(runs, env, b) for env in ENVS for b in BUDGETS}
+    out.update({f"beyond_{env}_beta": beta_section(runs, env) for env in ENVS})
+    return out

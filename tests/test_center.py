@@ -261,6 +261,21 @@ def test_defaults_are_the_papers_and_both_keys_sweep_as_lanes():
     assert experiments.EXPERIMENTS["hopper_ppo_3m_gpu"] == experiments.EXPERIMENTS["hopper_ppo_3m"]
 
 
+@pytest.mark.parametrize("method", ["amf", "surprise"])
+def test_centred_beta_grid_is_section_6s_grid_at_c_1_and_its_rerun_the_3m_protocol(method):
+    plan = sweep.plan([*experiments.SWEEPS[f"cbeta_walker2d_{method}"], "run_dir=/nonexistent"])
+    assert len(plan.programs) == 1  # the whole grid in one program
+    assert [c.env.beta for c in plan.configs] == list(experiments.BETA_GRID)
+    settings = {(c.seed, c.num_seeds, c.total_steps, c.method.center) for c in plan.configs}
+    assert settings == {(100, 5, 999424, 1.0)}  # the selection seeds, at 1M, centred
+    assert {c.method.ensemble_weight for c in plan.configs} == {1.0}
+    sweep_name, base = experiments.CHOSEN[f"centred_walker2d_{method}_chosen_beta"]
+    assert sweep_name == f"cbeta_walker2d_{method}"
+    cfg = train.load_config([*experiments.EXPERIMENTS[base], "env=walker2d", "env.beta=0.05"])
+    assert (cfg.seed, cfg.num_seeds, cfg.total_steps) == (0, 10, 2998272)
+    assert (cfg.method.name, cfg.method.center, cfg.env.beta) == (method, 1.0, 0.05)
+
+
 # --- the REPORT section (benchmarks/report_beyond.py) on hand-made runs --------------------
 
 
@@ -356,7 +371,8 @@ def test_beyond_section_numbers_on_hand_made_runs(tmp_path):
     assert arms["PPO"][9] == "" and arms["PPO"][10] == ""
     assert arms["AMF, c = 1, w = 1 (centred)"][11] == "yes"
     # The claims rows: Welch by hand; centred AMF is above all three at p < 0.05: supported.
-    first, w_centred, w_uncentred = _claims(text)
+    first, w_centred, w_uncentred, chosen = _claims(text)
+    assert "runs missing (1 of 3 made)" in chosen and chosen.endswith("| **not run** |")
     a = np.asarray(AMF_FINALS[1.0, 1.0])
     surprise, ppo_finals = 1000.0 + 10 * np.arange(4), np.array([500.0, 600, 700, 800])
     for other in (surprise, ppo_finals):
@@ -394,5 +410,46 @@ def test_beyond_section_gives_no_verdict_for_a_part_run_or_mixed_platforms(tmp_p
     # Nothing of the centring runs: one line.
     assert report_beyond.section(tmp_path / "none", "hopper", "3m") == "Hopper at 3M: not run."
     assert set(report_beyond.tables(runs)) == {
-        f"beyond_{e}_{b}" for e in ("hopper", "walker2d") for b in ("3m", "1m")
+        f"beyond_{e}_{b}" for e in ("hopper", "walker2d") for b in ("3m", "1m", "beta")
     }
+
+
+def test_beyond_section_centred_arms_at_their_chosen_beta(tmp_path):
+    """The centred β grids (`cbeta_*`, the selected β in bold) and the chosen-β reruns: their
+    rows, labelled with their β, and the fourth claim, by Welch by hand."""
+    runs = tmp_path / "runs"
+    _hopper_runs(runs)
+    grid = [({"env.beta": b}, _rows([100.0 * b] * 3, STEPS)) for b in (0.2, 0.05, 0.01)]
+    _write_sweep(runs / "cbeta_hopper_amf", "amf", grid)
+    table = report_beyond.beta_section(runs, "hopper")
+    rows = [line.split(" | ") for line in table.splitlines() if "`cbeta_hopper_amf`" in line]
+    assert [r[2] for r in rows] == ["**0.2**", "0.05", "0.01"]  # the highest final return
+    assert report_beyond.beta_section(runs, "walker2d") == (
+        "Walker2d: the centred β grids have not run."
+    )
+    amf_chosen, surprise_chosen = [3000.0, 3100.0, 3200.0, 3300.0], [1000.0, 1500.0, 900.0, 1200.0]
+    for method, beta, finals in (("amf", 0.2, amf_chosen), ("surprise", 0.05, surprise_chosen)):
+        run = runs / f"centred_hopper_{method}_chosen_beta"
+        _write_run(run, method, _rows(finals, STEPS), wall={"device": "H100", "finished": True})
+        config = yaml.safe_load((run / "config.yaml").read_text())
+        config["env"]["beta"] = beta
+        (run / "config.yaml").write_text(yaml.safe_dump(config))
+    text = report_beyond.section(runs, "hopper", "3m")
+    arms = {line.split(" | ")[0].strip("| "): line.split(" | ") for line in text.splitlines()}
+    assert arms["AMF, c = 1, w = 1 (centred), chosen β = 0.2"][1] == (
+        "`centred_hopper_amf_chosen_beta`"
+    )
+    assert "Surprise, c = 1 (centred), chosen β = 0.05" in arms and "Not run" not in text
+    chosen = _claims(text)[3]
+    a, ppo_finals = np.asarray(amf_chosen), np.array([500.0, 600, 700, 800])
+    for other in (np.asarray(surprise_chosen), ppo_finals):
+        p = stats.ttest_ind(a, other, equal_var=False).pvalue
+        assert f"{a.mean() - other.mean():+.0f} [" in chosen and f"p = {p:.2g}" in chosen
+    assert chosen.endswith("| **supported** |")
+    assert (
+        "make the paper's claim hold (Hopper at 3M, each at its chosen β)? yes: centred AMF is "
+        "above centred Surprise and PPO (p < 0.05)." in text
+    )
+    # At 1M there are no chosen-β arms: three claims, and none of them is listed as not run.
+    assert [k for k in report_beyond.budget_arms("1m") if "chosen" in k] == []
+    assert report_beyond.budget_claims("1m") == list(report_beyond.CLAIMS[:3])
