@@ -17,7 +17,9 @@
 # trainer refuses keep_checkpoints=0 in one line). To start other RUNS on the same warm machine
 # once the first have ended, remove the marker first: `rm -f /tmp/r/started; RUNS=... bash
 # benchmarks/remote_chain.sh` (the runs directory stays, so a `*_chosen_beta` run finds the
-# sweep it takes its β from); `rm -rf /tmp/r` starts from nothing.
+# sweep it takes its β from); `rm -rf /tmp/r` starts from nothing. A fresh machine has no sweep:
+# FROM_RESULTS (space-separated names) copies those committed runs from benchmarks/results/runs/
+# first, e.g. `FROM_RESULTS=cbeta_hopper_amf RUNS=centred_hopper_amf_chosen_beta`.
 set -u
 export PYTHONUNBUFFERED=1
 SNAP=$PWD/.snap  # the frozen copy: later calls run the code of the first
@@ -35,7 +37,8 @@ if [ "${1:-}" = scaling ]; then
 fi
 cp /tmp/sweep_scaling_gpu.json /tmp/scaling_log.txt $OUT/ 2>/dev/null
 if [ -n "${RUNS:-}" ] && [ ! -e /tmp/r/started ]; then
-  mkdir -p /tmp/r; touch /tmp/r/started
+  mkdir -p /tmp/r/runs; touch /tmp/r/started
+  for name in ${FROM_RESULTS:-}; do cp -r "$SNAP/../benchmarks/results/runs/$name" /tmp/r/runs/ || exit 1; done
   setsid nohup python benchmarks/experiments.py $RUNS --out /tmp/r/runs --parallel ${PAR:-2} --deadline ${DEADLINE:-1000} --grace 40 ${OVERRIDE:+--override $OVERRIDE} > /tmp/r/orch.log 2>&1 < /dev/null &
   sleep 3
 fi
@@ -44,7 +47,7 @@ nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader
 if [ -d /tmp/r/runs ]; then
   cp /tmp/r/orch.log $OUT/
   for d in /tmp/r/runs/*/; do echo "== $d"; tail -2 $d/log.txt; done > $OUT/tails.txt 2>&1
-  tar -czf $OUT/r.tar.gz -C /tmp/r --exclude=checkpoints --exclude=tb runs
+  tar -czf $OUT/r.tar.gz -C /tmp/r --exclude=checkpoints --exclude=tb $(for n in ${FROM_RESULTS:-}; do echo --exclude=runs/$n; done) runs
   # Files over 16 MiB do not come back: split (join here with `cat r.tar.gz.part* > r.tar.gz`).
   if [ $(stat -c %s $OUT/r.tar.gz) -gt 15000000 ]; then
     split -b 15000000 $OUT/r.tar.gz $OUT/r.tar.gz.part && rm $OUT/r.tar.gz
