@@ -274,29 +274,11 @@ def learn_phase(
             "ppo/total_reward_mean": jnp.mean(
                 spec.meta.ext_coef * mb.reward + spec.meta.beta * r_int
             ),
-            # Behind a barrier, so XLA fuses none of these reductions with the update's: the
-            # update then rounds as it does without them.
-            **bonus_behaviour(
-                *jax.lax.optimization_barrier((r_int, traj.forward_velocity, traj.termination))
-            ),
             **spec.module.metrics(state.intrinsic, mb.intrinsic_input),
             **spec.module.diagnostics(state.intrinsic, traj, state.obs_stats),
         }
     )
     return state, metrics
-
-
-def bonus_behaviour(r_int: jax.Array, velocity: jax.Array, termination: jax.Array) -> dict:
-    """What the bonus pays for: its Pearson correlation over the batch with the forward
-    velocity (0 where either is constant), and its mean on the steps that end an episode by a
-    fall (termination; 0 where none does). All [T, E]."""
-    dr, dv = r_int - jnp.mean(r_int), velocity - jnp.mean(velocity)
-    scale = jnp.sqrt(jnp.sum(dr**2) * jnp.sum(dv**2))
-    falls = jnp.sum(termination)
-    return {
-        "intrinsic/velocity_corr": jnp.where(scale > 0, jnp.sum(dr * dv) / scale, 0.0),
-        "intrinsic/reward_at_falls": jnp.sum(r_int * termination) / jnp.maximum(falls, 1.0),
-    }
 
 
 def _apply(tx: optax.GradientTransformation, learner, grads):

@@ -17,7 +17,7 @@ import yaml
 from scipy import stats
 
 from amf_jax import config as config_lib
-from amf_jax import meta, phases, sweep, train
+from amf_jax import meta, sweep, train
 from amf_jax import trainer as trainer_lib
 from amf_jax.intrinsic import amf
 
@@ -137,23 +137,6 @@ def _warm_state(cfg):
 def _iteration(cfg, state):
     """One training iteration of a (possibly traced) config: its state and metrics."""
     return trainer_lib.make_trainer(cfg, validated=True).iteration(state, jnp.asarray(False))
-
-
-def test_bonus_behaviour_against_numpy():
-    """The logged relation of the bonus to the behaviour: Pearson's r with the velocity
-    (np.corrcoef) and the bonus's mean on the falls, by hand; 0 where nothing varies."""
-    rng = np.random.default_rng(0)
-    r_int, velocity = rng.normal(size=(2, 16, 3)).astype(np.float32)
-    termination = np.zeros((16, 3), np.float32)
-    termination[[3, 9, 15], [0, 2, 1]] = 1.0
-    got = phases.bonus_behaviour(jnp.asarray(r_int), jnp.asarray(velocity), termination)
-    corr = np.corrcoef(r_int.ravel(), velocity.ravel())[0, 1]
-    np.testing.assert_allclose(got["intrinsic/velocity_corr"], corr, rtol=1e-5)
-    falls = (r_int[3, 0] + r_int[9, 2] + r_int[15, 1]) / 3
-    np.testing.assert_allclose(got["intrinsic/reward_at_falls"], falls, rtol=1e-6)
-    still = phases.bonus_behaviour(jnp.asarray(r_int), jnp.zeros((16, 3)), jnp.zeros((16, 3)))
-    assert float(still["intrinsic/velocity_corr"]) == 0.0  # no velocity (an env without it)
-    assert float(still["intrinsic/reward_at_falls"]) == 0.0  # no fall in the batch
 
 
 @pytest.fixture(scope="module")
