@@ -22,15 +22,15 @@ SELECTION_PROTOCOL = (
     "method (`python -m amf_jax.train -m env.beta=...`, every β a variant beside the seeds in "
     "one program); the β with the highest mean over those seeds of the final return (each "
     "seed's last mean of 100 episodes) is chosen (bold), and only the chosen β is run and "
-    "reported on seeds 0–9 (the `*_chosen_beta` runs below), so no reported seed took part in "
+    "reported on seeds 0–9 (the `*_chosen_beta` runs {where}), so no reported seed took part in "
     "the choice."
 )
 
 
-def sweep_table(sweeps: list[str], runs: Path) -> str:
+def sweep_table(sweeps: list[str], runs: Path, where: str = "below") -> str:
     """One row per variant of each β sweep present under `runs`, the selected one in bold, with
     its forward velocity and time-limit fraction (a return of standing still told apart from
-    one of hopping)."""
+    one of hopping). `where`: where the report shows the chosen β's runs."""
     header = ["sweep", "variant", "β", "seeds", "env steps", "final return"]
     header += ["forward velocity", "time-limit episodes", "status"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -61,7 +61,7 @@ def sweep_table(sweeps: list[str], runs: Path) -> str:
             ]
             lines.append("| " + " | ".join(cells) + " |")
     grid = ", ".join(f"{b:g}" for b in experiments.BETA_GRID)
-    return SELECTION_PROTOCOL.format(grid=grid) + "\n\n" + "\n".join(lines)
+    return SELECTION_PROTOCOL.format(grid=grid, where=where) + "\n\n" + "\n".join(lines)
 
 
 SENSITIVITY_PROTOCOL = (

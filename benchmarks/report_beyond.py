@@ -319,7 +319,7 @@ def beta_section(runs: Path, env: str) -> str:
     sweeps = [f"cbeta_{env}_{method}" for method in ("amf", "surprise")]
     if not any((runs / sweep / experiments.SWEEP_FILE).exists() for sweep in sweeps):
         return f"{env.capitalize()}: the centred β grids have not run."
-    return report_beta.sweep_table(sweeps, runs)
+    return report_beta.sweep_table(sweeps, runs, where="in the 3M table above")
 
 
 def tables(runs: Path) -> dict[str, str]:
