@@ -12,27 +12,35 @@ import importlib
 import os
 import typing
 
-# XLA:CPU's default copy insertion copies the replay buffers twice per iteration (the model
-# phase samples them and the rollout writes them in one program); its region analysis does not:
-# the same metrics to the bit, faster (docs/performance.md, "The CPU XLA flag"). Set here,
-# before any backend exists; a flag the user gave wins, and AMF_JAX_XLA_DEFAULTS=0 leaves
-# XLA_FLAGS alone. XLA:GPU ignores XLA:CPU's flags, but XLA aborts on a flag it does not know,
-# so the flag is set only with the jaxlib versions it was checked with (FLAG_JAXLIB).
-CPU_XLA_FLAG = "--xla_cpu_copy_insertion_use_region_analysis=true"
-FLAG_JAXLIB = ("0.10.",)
+# amf_jax's XLA:CPU flags, each with the jaxlib versions it was checked with (XLA aborts on a
+# flag it does not know). Set here, before any backend exists; a flag the user gave wins, and
+# AMF_JAX_XLA_DEFAULTS=0 leaves XLA_FLAGS alone. XLA:GPU ignores XLA:CPU's flags.
+# - Region analysis: XLA:CPU's default copy insertion copies the replay buffers twice per
+#   iteration (the model phase samples them and the rollout writes them in one program); its
+#   region analysis does not: the same metrics to the bit, faster.
+# - No reductions in YNNPACK fusions: jaxlib 0.10.2's YNNPACK crashes on some rank-7 reductions
+#   (jax-ml/jax#39257, #40412, fixed upstream after 0.10.2), as the init of a Hopper sweep at the
+#   paper's sizes does (variants x seeds x envs over MJX's per-body 6 x 6 blocks): SIGSEGV.
+# docs/performance.md, "The CPU XLA flags", has the measurements.
+CPU_XLA_FLAGS = {
+    "--xla_cpu_copy_insertion_use_region_analysis=true": ("0.10.",),
+    "--xla_cpu_experimental_ynn_fusion_type=-reduce": ("0.10.2",),
+}
 
 
-def xla_flags_with_defaults(environ, jaxlib_version: str, flag: str = CPU_XLA_FLAG) -> str | None:
-    """XLA_FLAGS with `flag` added, or None to leave XLA_FLAGS as it is (opted out, an
-    untested jaxlib, or the user set the flag)."""
-    flags = environ.get("XLA_FLAGS", "")
-    if environ.get("AMF_JAX_XLA_DEFAULTS", "1") == "0" or not jaxlib_version.startswith(
-        FLAG_JAXLIB
-    ):
+def xla_flags_with_defaults(environ, jaxlib_version: str, flags=None) -> str | None:
+    """XLA_FLAGS with `flags` ({flag: jaxlib version prefixes}, default CPU_XLA_FLAGS) added
+    where this jaxlib is among the flag's versions and the user did not set the flag; None to
+    leave XLA_FLAGS as it is (opted out, or nothing to add)."""
+    if environ.get("AMF_JAX_XLA_DEFAULTS", "1") == "0":
         return None
-    if flag.split("=")[0] in flags:
-        return None
-    return f"{flags} {flag}".strip()
+    given = environ.get("XLA_FLAGS", "")
+    added = [
+        flag
+        for flag, versions in (CPU_XLA_FLAGS if flags is None else flags).items()
+        if jaxlib_version.startswith(versions) and flag.split("=")[0] not in given
+    ]
+    return " ".join([given, *added]).strip() if added else None
 
 
 def _jaxlib_version() -> str:

@@ -99,7 +99,7 @@ def write_run_info(run_dir: Path, resumed_at: int | None) -> None:
             "jax": jax.__version__,
             "devices": [str(d) for d in jax.devices()],
             "argv": sys.argv,
-            "xla_flags": os.environ.get("XLA_FLAGS", ""),  # amf_jax.CPU_XLA_FLAG among them
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),  # amf_jax.CPU_XLA_FLAGS among them
         }
     )
     write_atomic(path, json.dumps(info, indent=1) + "\n")

@@ -17,11 +17,12 @@ import amf_jax
 # emitters' time, and the code runs almost as fast as optimised code, where the default
 # emitters' takes 36 times as long (docs/testing.md, "Compile settings"). The CLI keeps XLA's
 # defaults. Rounding differs between the two, so a comparison in the suite compiles both of
-# its sides here. Added as amf_jax adds its own CPU flag: only with the jaxlib versions it was
+# its sides here. Added as amf_jax adds its own CPU flags: only with the jaxlib versions it was
 # checked with (XLA aborts on a flag it does not know), a setting in XLA_FLAGS wins, and
 # AMF_JAX_XLA_DEFAULTS=0 leaves XLA_FLAGS alone.
 EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters"
-_flags = amf_jax.xla_flags_with_defaults(os.environ, jaxlib.__version__, f"{EMITTERS_FLAG}=false")
+_emitters = {f"{EMITTERS_FLAG}=false": ("0.10.",)}
+_flags = amf_jax.xla_flags_with_defaults(os.environ, jaxlib.__version__, _emitters)
 if _flags is not None:
     os.environ["XLA_FLAGS"] = _flags
 
