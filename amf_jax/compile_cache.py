@@ -14,6 +14,7 @@ import jax
 
 OFF_ENV = "AMF_JAX_COMPILATION_CACHE"  # "0": no persistent cache
 MAX_BYTES = 4 * 2**30
+CACHE_SUFFIX, ATIME_SUFFIX = "-cache", "-atime"  # the names of JAX's files of one entry
 
 
 def default_dir(environ=os.environ) -> Path:
@@ -38,8 +39,27 @@ def enable(environ=os.environ) -> str | None:
         return None
     jax.config.update("jax_compilation_cache_dir", str(folder))
     if jax.config.jax_compilation_cache_max_size == -1 and _has_filelock():
+        complete_access_times(folder)
         jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     return str(folder)
+
+
+def complete_access_times(folder: Path) -> int:
+    """Give each entry of `folder` that lacks one an access-time file (its mtime), as JAX writes
+    it (8 bytes, little-endian ns). JAX writes these only under a size cap, so a process
+    without one (the test suite, a notebook) leaves entries without them, and a capped write
+    then fails on the first such entry (FileNotFoundError, warned at every later compile): the
+    cache would keep nothing more. -> how many entries got one."""
+    mended = 0
+    for entry in folder.glob(f"*{CACHE_SUFFIX}"):
+        atime = entry.with_name(entry.name.removesuffix(CACHE_SUFFIX) + ATIME_SUFFIX)
+        try:
+            if not atime.exists():
+                atime.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
+                mended += 1
+        except OSError:  # gone meanwhile (another process evicted it), or read-only
+            continue
+    return mended
 
 
 def _has_filelock() -> bool:
