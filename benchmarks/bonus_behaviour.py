@@ -52,8 +52,7 @@ def bonus(spec, state, traj) -> jax.Array:
     from amf_jax import meta, phases
 
     batch, _ = phases.make_batch(spec, state, traj)
-    alpha = spec.module.meta_params(state.intrinsic)
-    return meta.normalized(spec.meta.fuse(alpha, batch.intrinsic_input), spec.meta)
+    return meta.intrinsic_reward(spec.module.meta_params(state.intrinsic), batch, spec.meta)
 
 
 def probe(spec, state, key: jax.Array, rollouts: int) -> dict:
