@@ -162,18 +162,22 @@ def find_arms(runs: Path, env: str, budget: str) -> dict[str, Arm]:
 
 def alpha_path(rows_by_seed: dict, steps=ALPHA_STEPS) -> str:
     """α over seeds (mean ± σ of each seed's last logged α at or before each of `steps` that
-    every seed reached), and the largest mean over seeds of the iterations all seeds logged,
-    with its env steps. "" where α is not logged."""
+    every seed reached, and at the env steps every seed reached where that is past them), and
+    the largest mean over seeds of the iterations all seeds logged, with its env steps. ""
+    where α is not logged."""
     if not any(r.get("amf/alpha") is not None for rows in rows_by_seed.values() for r in rows):
         return ""
     reach = data.reached(rows_by_seed)
+    points = [(s, f"{s / 1e6:g}M") for s in steps if s <= reach]
+    if not points or points[-1][0] < reach:
+        points.append((reach, f"{reach:,}"))
     cells = []
-    for at in (s for s in steps if s <= reach):
+    for at, label in points:
         x = [
             next((r["amf/alpha"] for r in reversed(rows) if r["env_steps"] <= at), np.nan)
             for rows in rows_by_seed.values()
         ]
-        cells.append(f"{at / 1e6:g}M: {report_stats.mean_std(np.asarray(x, float), '.1f')}")
+        cells.append(f"{label}: {report_stats.mean_std(np.asarray(x, float), '.1f')}")
     by_it: dict[int, list[float]] = {}
     steps_of: dict[int, int] = {}
     for rows in rows_by_seed.values():

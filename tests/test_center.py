@@ -365,8 +365,8 @@ def test_beyond_section_numbers_on_hand_made_runs(tmp_path):
     assert centred[7] == "1.15 ± 0.13"  # forward velocity 1 + seed/10 over four seeds, sample σ
     assert centred[9] == "+0.00 (+0.00 to +0.00)"  # the bonus's batch mean: 0 at c = 1
     assert arms["AMF, c = 0, w = 1 (the paper)"][9] == "+1.00 (+1.00 to +1.00)"
-    # α's trajectory: seed s logs s + steps / 1e5; at 0.1M and 0.4M, then its peak (at the end).
-    path = "0.1M: 2.5 ± 1.3; 0.4M: 5.5 ± 1.3; peak of the mean 6.5 at 500,000"
+    # α's trajectory: seed s logs s + steps / 1e5; at 0.1M, 0.4M and the end, then its peak.
+    path = "0.1M: 2.5 ± 1.3; 0.4M: 5.5 ± 1.3; 500,000: 6.5 ± 1.3; peak of the mean 6.5 at 500,000"
     assert centred[10] == path
     assert arms["PPO"][9] == "" and arms["PPO"][10] == ""
     assert arms["AMF, c = 1, w = 1 (centred)"][11] == "yes"
