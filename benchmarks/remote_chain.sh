@@ -22,7 +22,8 @@
 # FROM_RESULTS (space-separated names) copies those committed runs from benchmarks/results/runs/
 # first, e.g. `FROM_RESULTS=cbeta_hopper_amf RUNS=centred_hopper_amf_chosen_beta`.
 # PROBE (run directories under /tmp/r/runs, space-separated) runs benchmarks/bonus_behaviour.py
-# on their checkpoints once no run is left, into $OUT/bonus_behaviour.json, e.g.
+# on their checkpoints once no run is left (once per chain: a later call returns the same file),
+# into $OUT/bonus_behaviour.json, e.g.
 # `PROBE="centred_hopper_amf_chosen_beta center_hopper_amf/method.center=1+method.ensemble_weight=1"`.
 set -u
 export PYTHONUNBUFFERED=1
@@ -49,10 +50,11 @@ if [ -n "${RUNS:-}" ] && [ ! -e /tmp/r/started ]; then
 fi
 while [ $((SECONDS-T0)) -lt $LIMIT ] && pgrep -f benchmarks/experiments.py > /dev/null; do sleep 5; done
 nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader
-if [ -n "${PROBE:-}" ] && ! pgrep -f benchmarks/experiments.py > /dev/null; then
+if [ -n "${PROBE:-}" ] && [ ! -e /tmp/r/bonus_behaviour.json ] && ! pgrep -f benchmarks/experiments.py > /dev/null; then
   python benchmarks/bonus_behaviour.py $(for d in $PROBE; do echo "/tmp/r/runs/$d"; done) \
-    --out $OUT/bonus_behaviour.json > $OUT/probe_log.txt 2>&1; echo "probe rc=$?"; tail -c 1500 $OUT/probe_log.txt
+    --out /tmp/r/bonus_behaviour.json > /tmp/r/probe_log.txt 2>&1; echo "probe rc=$?"
 fi
+if [ -e /tmp/r/probe_log.txt ]; then cp /tmp/r/probe_log.txt /tmp/r/bonus_behaviour.json $OUT/ 2>/dev/null; tail -c 1500 /tmp/r/probe_log.txt; fi
 if [ -d /tmp/r/runs ]; then
   cp /tmp/r/orch.log $OUT/
   for d in /tmp/r/runs/*/; do echo "== $d"; tail -2 $d/log.txt; done > $OUT/tails.txt 2>&1
