@@ -12,11 +12,17 @@ call) in env steps per second (num_envs * steps / seconds). A setting is a solve
 - ``none``: the delayed, time-limited env with no auto-reset;
 - ``bare``: brax's env alone (no time limit, no delay, no auto-reset): the physics.
 
+and the actions (``--actions``, default ``uniform``): uniform on [-1, 1]; ``zeros``;
+``tanh_normal``, tanh of N(0, 0.694²) (Brax PPO's initial policy: scale softplus(0) + 0.001);
+``clip_normal``, N(0, 1) clipped to [-1, 1] (this trainer's initial policy, log-std 0).
+
 All settings are compiled first and then timed in alternation (A B A B ...), so their ratios
 are measured in the same process under the same load.
 
     python benchmarks/bench_env.py --env hopper --num-envs 16 --steps 128 --solver 1/4 4/50
     python benchmarks/bench_env.py --solver 1/4 --resets pool brax none bare --repeats 60
+    python benchmarks/bench_env.py --solver 1/4 --resets bare --actions uniform zeros \
+        tanh_normal clip_normal --repeats 60
 
 Writes ``benchmarks/results/env_rollout_<device>.json`` (``--out`` to change).
 """
@@ -36,6 +42,12 @@ from amf_jax import config as config_lib
 from amf_jax import envs
 
 RESETS = ("pool", "brax", "none", "bare")
+ACTIONS = {
+    "uniform": lambda key, shape: jax.random.uniform(key, shape, minval=-1, maxval=1),
+    "zeros": lambda key, shape: jnp.zeros(shape),
+    "tanh_normal": lambda key, shape: jnp.tanh(0.694 * jax.random.normal(key, shape)),
+    "clip_normal": lambda key, shape: jnp.clip(jax.random.normal(key, shape), -1, 1),
+}
 
 
 def _parse_solver(text: str) -> tuple[int, int]:
@@ -43,14 +55,16 @@ def _parse_solver(text: str) -> tuple[int, int]:
     return int(iterations), int(ls_iterations)
 
 
-def _make_rollout(env, steps: int):
-    """Returns rollout(state, key) -> (state, sum of delayed rewards): random actions, [N]."""
+def _make_rollout(env, steps: int, actions: str = "uniform"):
+    """Returns rollout(state, key) -> (state, sum of delayed rewards): random actions drawn
+    as `ACTIONS[actions]`, [N]."""
+    draw = ACTIONS[actions]
 
     def rollout(state, key):
         def body(carry, key_t):
             state, total = carry
             num_envs = state.reward.shape[0]
-            action = jax.random.uniform(key_t, (num_envs, env.action_size), minval=-1, maxval=1)
+            action = draw(key_t, (num_envs, env.action_size))
             state = jax.vmap(env.step)(state, action)
             return (state, total + state.reward), None
 
@@ -75,10 +89,12 @@ def _with_resets(env, resets: str):
 
 
 class _Setting:
-    """One setting (solver, resets), compiled: executables, compile times, live env state."""
+    """One setting (solver, resets, actions), compiled: executables, compile times, live env
+    state."""
 
-    def __init__(self, args, iterations: int, ls_iterations: int, resets: str):
+    def __init__(self, args, iterations: int, ls_iterations: int, resets: str, actions: str):
         self.iterations, self.ls_iterations, self.resets = iterations, ls_iterations, resets
+        self.actions = actions
         env = envs.make_env(
             args.env,
             delay=args.delay,
@@ -94,7 +110,10 @@ class _Setting:
         reset = self._compile("reset", jax.jit(jax.vmap(env.reset)), keys)
         self.state = jax.block_until_ready(reset(keys))
         self.rollout = self._compile(
-            "rollout", jax.jit(_make_rollout(env, args.steps)), self.state, self.key_roll
+            "rollout",
+            jax.jit(_make_rollout(env, args.steps, actions)),
+            self.state,
+            self.key_roll,
         )
         self.refresh = None
         if resets == "pool":
@@ -127,7 +146,8 @@ class _Setting:
 
     @property
     def name(self) -> str:
-        return f"solver {self.iterations}/{self.ls_iterations}, resets {self.resets}"
+        name = f"solver {self.iterations}/{self.ls_iterations}, resets {self.resets}"
+        return name if self.actions == "uniform" else f"{name}, actions {self.actions}"
 
     def summary(self, num_envs: int, steps: int) -> dict:
         env_steps = num_envs * steps
@@ -136,6 +156,7 @@ class _Setting:
             "solver_iterations": self.iterations,
             "ls_iterations": self.ls_iterations,
             "resets": self.resets,
+            "actions": self.actions,
             "reset_compile_s": self.compile_s["reset"],
             "rollout_compile_s": self.compile_s["rollout"],
             "refresh_compile_s": self.compile_s.get("refresh"),
@@ -163,6 +184,9 @@ def main():
     parser.add_argument(
         "--resets", nargs="+", default=["pool"], choices=RESETS, help="see the module doc"
     )
+    parser.add_argument(
+        "--actions", nargs="+", default=["uniform"], choices=list(ACTIONS), help="module doc"
+    )
     parser.add_argument("--reset-pool", type=int, default=envs.RESET_POOL)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=None, help="JSON path (default: results/...)")
@@ -175,9 +199,10 @@ def main():
     # Compile every setting first, then interleave the timed calls round-robin, so that
     # load from other processes hits all settings alike and the ratios stay meaningful.
     settings = [
-        _Setting(args, *_parse_solver(text), resets)
+        _Setting(args, *_parse_solver(text), resets, actions)
         for text in args.solver
         for resets in args.resets
+        for actions in args.actions
     ]
     for key in jax.random.split(jax.random.PRNGKey(args.seed + 1), args.repeats):
         for setting in settings:
