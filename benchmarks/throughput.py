@@ -12,11 +12,14 @@ All in one process and one run, so the ratios share the machine's load:
     change of load on a shared machine during Brax's run shows and is shared;
 (d) Brax's own PPO (`brax.training.agents.ppo.train`) at matched settings: the same MJX env and
     solver (without the delay wrapper, which Brax's training wrappers would double), num_envs,
-    2048 env steps per iteration (batch_size=1 × num_minibatches=32 unrolls of 64... see
-    `--brax-*`), 10 epochs of 32 minibatches of 64, MLP(64, 64) tanh networks. Brax 0.14.2
-    calls `jax.device_put_replicated`, which JAX removed; this script provides it (here only,
-    never in the package) before importing Brax. Its rate is the median of Brax's own
-    `training/sps` over its epochs 3-5: its second epoch, too, holds a one-off cost.
+    2048 env steps per iteration (paper: batch_size=1 × num_minibatches=32 unrolls of 64),
+    10 epochs of 32 minibatches of 64, MLP(64, 64) tanh networks. Brax 0.14.2 calls
+    `jax.device_put_replicated`, which JAX removed; this script provides it (here only, never
+    in the package) before importing Brax. Its rate is the median of Brax's own
+    `training/sps` over its epochs 3 to `--brax-epochs`: its second epoch, too, holds a one-off
+    cost. After each of those epochs (a)-(c) are timed once more, so each has a rate beside
+    each of Brax's epochs; `ratio_to_brax` is the median over those epochs of their ratio, the
+    comparison that a load changing during Brax's run does not skew.
 Compile time and steady-state rate are reported separately. JSON goes to
 benchmarks/results/throughput_<platform>.json (`throughput_<platform>_<preset>.json` for a
 preset other than paper) with machine, device, versions and git commit, rewritten after each
@@ -108,7 +111,9 @@ def _install_device_put_replicated():
     jax.device_put_replicated = device_put_replicated
 
 
-def bench_brax(cfg, iterations):
+def bench_brax(cfg, iterations, epochs=8, between=None):
+    """Brax's PPO for `epochs` epochs of `iterations` training iterations; `between(epoch)`,
+    if given, runs after each epoch from the third on (its time kept out of Brax's)."""
     _install_device_put_replicated()
     import flax.linen as nn
     from brax import envs as brax_envs
@@ -125,9 +130,15 @@ def bench_brax(cfg, iterations):
     batch = cfg.ppo.minibatch_size // unroll  # trajectories per minibatch
     stamps = []
     t0 = time.perf_counter()
+    paused = [0.0]  # seconds spent in `between`, kept out of the stamps
 
     def progress(step, metrics):
-        stamps.append((step, time.perf_counter() - t0, metrics.get("training/sps")))
+        stamps.append((step, time.perf_counter() - t0 - paused[0], metrics.get("training/sps")))
+        epoch = len(stamps) - 1  # stamps[0]: the initial eval
+        if between is not None and epoch >= 3:
+            start = time.perf_counter()
+            between(epoch)
+            paused[0] += time.perf_counter() - start
 
     network = functools.partial(
         ppo_networks.make_ppo_networks,
@@ -136,7 +147,6 @@ def bench_brax(cfg, iterations):
         activation=nn.tanh,
     )
     steps_per_iter = batch * num_minibatches * unroll
-    epochs = 5  # Brax's epochs of `iterations` training steps each, after its initial eval
     brax_ppo.train(
         environment=env,
         num_timesteps=steps_per_iter * iterations * epochs,
@@ -171,14 +181,25 @@ def bench_brax(cfg, iterations):
         "sps": statistics.median(float(r) for _, _, r in stamps[1:][steady]),
         "sps_wall_with_eval": steps_per_iter * iterations / wall,
         "sps_by_epoch": [float(r) for _, _, r in stamps[1:]],
+        "epochs": epochs,
         "steps_per_iteration": steps_per_iter,
         "unroll_length": unroll,
         "batch_size": batch,
         "num_minibatches": num_minibatches,
-        "note": "sps: median of Brax's own training/sps (training only) over epochs 3-5 of "
-        f"{iterations} iterations each (epochs 1 and 2 compile); sps_wall_with_eval: the same "
-        "epochs timed by wall clock between progress callbacks, eval rollouts included",
+        "note": f"sps: median of Brax's own training/sps (training only) over epochs 3-{epochs} "
+        f"of {iterations} iterations each (epochs 1 and 2 compile); sps_wall_with_eval: the "
+        "same epochs timed by wall clock between progress callbacks, eval rollouts included",
     }
+
+
+def _cpu_model():
+    """The CPU's model name (Linux's /proc/cpuinfo), else what `platform` knows."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        lines = []
+    names = (line.split(":", 1)[1].strip() for line in lines if line.startswith("model name"))
+    return next(names, platform.processor() or platform.machine())
 
 
 def _git_commit():
@@ -202,8 +223,11 @@ def main():
     parser.add_argument("--iterations", type=int, default=3, help="iterations per timed chunk")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip", nargs="*", default=[], help="skip: raw ppo amf2 amf3 brax")
+    parser.add_argument("--brax-epochs", type=int, default=8, help="Brax's epochs (>= 3)")
     parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args()
+    if args.brax_epochs < 3:
+        parser.error(f"--brax-epochs {args.brax_epochs}: at least 3 (its first two compile)")
     if jax.devices()[0].platform != args.device:
         raise SystemExit(f"--device {args.device} but JAX runs on {jax.devices()[0].platform}")
     base = train_mod.load_config([f"env={args.env}", f"preset={args.preset}"])
@@ -228,6 +252,7 @@ def main():
         "batch_size": base.batch_size,
         "results": results,
         "machine": platform.node(),
+        "cpu": _cpu_model(),
         "cpu_count": os.cpu_count(),
         "loadavg": None,
         "device": device.device_kind,
@@ -236,8 +261,9 @@ def main():
         "git_commit": _git_commit(),
         "note": "sps of raw/ppo/amf2/amf3: env steps over the median time of one call, over "
         "--repeats calls before Brax's run and --repeats after it, the parts interleaved call "
-        "by call (sps_before_brax, sps_after_brax: each round's own median), so the ratios "
-        "to Brax share the load of a shared machine",
+        "by call (sps_before_brax, sps_after_brax: each round's own median); "
+        "sps_beside_brax_epochs: one call after each of Brax's steady epochs (3 on), and "
+        "ratio_to_brax the median over those epochs of that rate over Brax's training/sps",
     }
 
     def save():  # rewritten after each part, so a run cut short keeps what it measured
@@ -265,10 +291,23 @@ def main():
             print(f"{part:6s} {label}: {r[f'sps_{label}']:10.0f} env steps/s", flush=True)
         save()
 
+    paired = {part: [] for part in timers}  # one call per part after each of Brax's epochs
+
+    def beside_brax(epoch):
+        for part in list(timers)[:: 1 if epoch % 2 == 0 else -1]:
+            paired[part].append(timers[part]())
+
     timing_round("before_brax")
     if "brax" not in args.skip:
-        results["brax"] = bench_brax(base, args.iterations)
+        results["brax"] = bench_brax(base, args.iterations, args.brax_epochs, beside_brax)
         r = results["brax"]
+        steady = r["sps_by_epoch"][2:]
+        for part, seconds in paired.items():
+            sps = [results[part]["steps_per_call"] / t for t in seconds]
+            results[part]["sps_beside_brax_epochs"] = sps
+            results[part]["ratio_to_brax"] = statistics.median(
+                a / b for a, b in zip(sps, steady, strict=True)
+            )
         print(f"brax   compile {r['compile_s']:7.1f} s   {r['sps']:10.0f} env steps/s", flush=True)
         save()
         timing_round("after_brax")
@@ -276,9 +315,14 @@ def main():
         print(f"{part:6s} {r['sps']:10.0f} env steps/s (compile {r['compile_s']:.1f} s)")
     if "brax" in results:
         ref = results["brax"]["sps"]
+        others = {k: v for k, v in results.items() if k != "brax"}
         print(
             "ratios to Brax PPO: "
-            + ", ".join(f"{k} {v['sps'] / ref:.2f}x" for k, v in results.items() if k != "brax")
+            + ", ".join(f"{k} {v['sps'] / ref:.2f}x" for k, v in others.items())
+        )
+        print(
+            "paired by Brax's epoch (median): "
+            + ", ".join(f"{k} {v['ratio_to_brax']:.2f}x" for k, v in others.items())
         )
 
 
