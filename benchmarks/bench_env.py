@@ -21,8 +21,8 @@ are measured in the same process under the same load.
 
     python benchmarks/bench_env.py --env hopper --num-envs 16 --steps 128 --solver 1/4 4/50
     python benchmarks/bench_env.py --solver 1/4 --resets pool brax none bare --repeats 60
-    python benchmarks/bench_env.py --solver 1/4 --resets bare --actions uniform zeros \
-        tanh_normal clip_normal --repeats 60
+    python benchmarks/bench_env.py --solver 1/4 --resets bare pool --actions uniform zeros \
+        tanh_normal clip_normal --repeats 40
 
 Writes ``benchmarks/results/env_rollout_<device>.json`` (``--out`` to change).
 """
