@@ -366,52 +366,51 @@ def _numpy_log_probs(params, k, x, y):
     return stats.norm.logpdf(np.asarray(y, np.float64), loc=mean, scale=std).sum(-1)
 
 
-def test_phase_schedule_matches_a_plain_loop():
+def test_phase_schedule_matches_a_plain_loop(x64):
     """schedule="phase": each model's steps see the other model and q of the phase's start
     (iteration l − 1) at every step; EM then iterates over the fresh batch's minibatches
     under the start models; both are installed at the end. Reference: a Python loop over
-    models and steps (the others' terms in NumPy) and a NumPy EM loop. In float64, as the
-    single-step test above: in float32 the vmapped phase and the loop of lone steps round
-    apart by up to 1 % of an output weight's update on some XLA:CPU targets (an AVX-512
-    EPYC), beyond any tolerance that would still catch a wrong schedule."""
-    with jax.enable_x64(True):
-        cfg = dataclasses.replace(CFG, batch_size=64, minibatch_size=32, epochs=2)
-        params = init_jit(jax.random.PRNGKey(50), I_SIZE, O_SIZE, cfg)
-        assert ravel_pytree(params)[0].dtype == jnp.float64
-        x, y = _synthetic(jax.random.PRNGKey(51), 3, cfg.batch_size)
-        em = (x[2], y[2])
-        x, y = x[:2], y[:2]
-        q0 = np.array([0.6, 0.4])
-        key = jax.random.PRNGKey(52)
-        new, q_new, _ = update_jit(params, jnp.asarray(q0), x, y, key, cfg=cfg, em_batch=em)
+    models and steps (the others' terms in NumPy) and a NumPy EM loop. In float64 (the x64
+    fixture), as the single-step test above: in float32 the vmapped phase and the loop of lone
+    steps round apart by up to 1 % of an output weight's update on some XLA:CPU targets (an
+    AVX-512 EPYC), beyond any tolerance that would still catch a wrong schedule."""
+    cfg = dataclasses.replace(CFG, batch_size=64, minibatch_size=32, epochs=2)
+    params = init_jit(jax.random.PRNGKey(50), I_SIZE, O_SIZE, cfg)
+    assert ravel_pytree(params)[0].dtype == jnp.float64
+    x, y = _synthetic(jax.random.PRNGKey(51), 3, cfg.batch_size)
+    em = (x[2], y[2])
+    x, y = x[:2], y[:2]
+    q0 = np.array([0.6, 0.4])
+    key = jax.random.PRNGKey(52)
+    new, q_new, _ = update_jit(params, jnp.asarray(q0), x, y, key, cfg=cfg, em_batch=em)
 
-        idx = np.asarray(model_update._minibatch_indices(key, cfg))  # [S, K, M], the shuffles
-        for i in range(2):
-            j = 1 - i
-            model = dynamics.member(params, i)
-            for s in range(idx.shape[0]):
-                b = idx[s, i]
-                others = np.log(q0[j]) + _numpy_log_probs(params, j, x[i][b], y[i][b])  # start φ_j
-                model, _ = step_jit(
-                    model, x[i][b], y[i][b], jnp.log(q0[i]), jnp.asarray(others), cfg=cfg
-                )
-            np.testing.assert_allclose(
-                ravel_pytree(dynamics.member(new, i))[0],
-                ravel_pytree(model)[0],
-                rtol=1e-9,
-                atol=1e-11,
+    idx = np.asarray(model_update._minibatch_indices(key, cfg))  # [S, K, M], the shuffles
+    for i in range(2):
+        j = 1 - i
+        model = dynamics.member(params, i)
+        for s in range(idx.shape[0]):
+            b = idx[s, i]
+            others = np.log(q0[j]) + _numpy_log_probs(params, j, x[i][b], y[i][b])  # start φ_j
+            model, _ = step_jit(
+                model, x[i][b], y[i][b], jnp.log(q0[i]), jnp.asarray(others), cfg=cfg
             )
+        np.testing.assert_allclose(
+            ravel_pytree(dynamics.member(new, i))[0],
+            ravel_pytree(model)[0],
+            rtol=1e-9,
+            atol=1e-11,
+        )
 
-        em_cfg = dataclasses.replace(cfg, num_models=1)
-        em_key = jax.random.fold_in(key, 1)
-        em_idx = np.asarray(model_update._minibatch_indices(em_key, em_cfg))[:, 0]
-        log_p = np.stack([_numpy_log_probs(params, k, em[0], em[1]) for k in range(2)])
-        q = q0.copy()
-        for b in em_idx:
-            w = q[:, None] * np.exp(log_p[:, b])
-            q = np.mean(w / w.sum(0), axis=1)
-        np.testing.assert_allclose(q_new, q, rtol=1e-10)
-        assert not np.allclose(q, q0)  # EM moved
+    em_cfg = dataclasses.replace(cfg, num_models=1)
+    em_key = jax.random.fold_in(key, 1)
+    em_idx = np.asarray(model_update._minibatch_indices(em_key, em_cfg))[:, 0]
+    log_p = np.stack([_numpy_log_probs(params, k, em[0], em[1]) for k in range(2)])
+    q = q0.copy()
+    for b in em_idx:
+        w = q[:, None] * np.exp(log_p[:, b])
+        q = np.mean(w / w.sum(0), axis=1)
+    np.testing.assert_allclose(q_new, q, rtol=1e-10)
+    assert not np.allclose(q, q0)  # EM moved
 
 
 def test_init_orthogonal_with_small_output_layer_and_the_glorot_option():
