@@ -111,9 +111,16 @@ def _install_device_put_replicated():
     jax.device_put_replicated = device_put_replicated
 
 
+# Brax's first epochs that hold one-off costs: not only its first but also its second, most
+# likely a recompile (cause not found): on this CPU its training/sps was 226 against
+# 7,500-11,700 for epochs 3-5. Its steady state is the epochs after them.
+BRAX_WARM_EPOCHS = 2
+
+
 def bench_brax(cfg, iterations, epochs=8, between=None):
     """Brax's PPO for `epochs` epochs of `iterations` training iterations; `between(epoch)`,
-    if given, runs after each epoch from the third on (its time kept out of Brax's)."""
+    if given, runs after each steady epoch (past `BRAX_WARM_EPOCHS`; its time kept out of
+    Brax's)."""
     _install_device_put_replicated()
     import flax.linen as nn
     from brax import envs as brax_envs
@@ -130,15 +137,16 @@ def bench_brax(cfg, iterations, epochs=8, between=None):
     batch = cfg.ppo.minibatch_size // unroll  # trajectories per minibatch
     stamps = []
     t0 = time.perf_counter()
-    paused = [0.0]  # seconds spent in `between`, kept out of the stamps
+    paused = 0.0  # seconds spent in `between`, kept out of the stamps
 
     def progress(step, metrics):
-        stamps.append((step, time.perf_counter() - t0 - paused[0], metrics.get("training/sps")))
+        nonlocal paused
+        stamps.append((step, time.perf_counter() - t0 - paused, metrics.get("training/sps")))
         epoch = len(stamps) - 1  # stamps[0]: the initial eval
-        if between is not None and epoch >= 3:
+        if between is not None and epoch > BRAX_WARM_EPOCHS:
             start = time.perf_counter()
             between(epoch)
-            paused[0] += time.perf_counter() - start
+            paused += time.perf_counter() - start
 
     network = functools.partial(
         ppo_networks.make_ppo_networks,
@@ -168,16 +176,13 @@ def bench_brax(cfg, iterations, epochs=8, between=None):
         progress_fn=progress,
         seed=0,
     )
-    # stamps: after the initial eval, then after each epoch. Not only Brax's first epoch but
-    # also its second one holds a one-off cost, most likely a recompile (cause not found):
-    # on this CPU its training/sps was 226 against 7,500-11,700 for epochs 3-5. So the steady
-    # state is the median over epochs 3 onwards.
+    # stamps: after the initial eval, then after each epoch.
     times = [t for _, t, _ in stamps]
     walls = np.diff(times).tolist()  # per epoch, its eval included
-    steady = slice(2, None)
+    steady = slice(BRAX_WARM_EPOCHS, None)
     wall = statistics.median(walls[steady])
     return {
-        "compile_s": times[2] - times[0] - 2 * wall,
+        "compile_s": times[BRAX_WARM_EPOCHS] - times[0] - BRAX_WARM_EPOCHS * wall,
         "sps": statistics.median(float(r) for _, _, r in stamps[1:][steady]),
         "sps_wall_with_eval": steps_per_iter * iterations / wall,
         "sps_by_epoch": [float(r) for _, _, r in stamps[1:]],
@@ -226,8 +231,11 @@ def main():
     parser.add_argument("--brax-epochs", type=int, default=8, help="Brax's epochs (>= 3)")
     parser.add_argument("--out", default="benchmarks/results")
     args = parser.parse_args()
-    if args.brax_epochs < 3:
-        parser.error(f"--brax-epochs {args.brax_epochs}: at least 3 (its first two compile)")
+    if args.brax_epochs <= BRAX_WARM_EPOCHS:
+        parser.error(
+            f"--brax-epochs {args.brax_epochs}: at least {BRAX_WARM_EPOCHS + 1} "
+            f"(its first {BRAX_WARM_EPOCHS} hold one-off costs)"
+        )
     if jax.devices()[0].platform != args.device:
         raise SystemExit(f"--device {args.device} but JAX runs on {jax.devices()[0].platform}")
     base = train_mod.load_config([f"env={args.env}", f"preset={args.preset}"])
@@ -301,7 +309,7 @@ def main():
     if "brax" not in args.skip:
         results["brax"] = bench_brax(base, args.iterations, args.brax_epochs, beside_brax)
         r = results["brax"]
-        steady = r["sps_by_epoch"][2:]
+        steady = r["sps_by_epoch"][BRAX_WARM_EPOCHS:]
         for part, seconds in paired.items():
             sps = [results[part]["steps_per_call"] / t for t in seconds]
             results[part]["sps_beside_brax_epochs"] = sps
