@@ -1,6 +1,7 @@
 """The orchestrator of benchmarks/experiments.py: `run` starts named runs as `amf_jax.train`
 processes, `parallel` at a time on the one device, stops them at a deadline or on SIGINT/SIGTERM,
-resumes those stopped with a checkpoint, and writes each run directory's `wall.json`.
+starts no more of them on SIGUSR1, resumes those stopped with a checkpoint, and writes each run
+directory's `wall.json`.
 """
 
 import json
@@ -55,12 +56,16 @@ def run(
 ):
     """Run the named experiments, `parallel` at a time, until done, the deadline, or SIGINT/
     SIGTERM to this process: those stop the runs as the deadline does (each checkpoints, gets
-    its wall.json) and start no more. With `resume`, a run stopped with a checkpoint continues
-    from it and a finished one is skipped (`_resumable`)."""
+    its wall.json) and start no more. SIGUSR1 drains the queue: the running runs go on to
+    their end and no queued one starts (`kill -USR1 PID`, to free the device for something
+    else). With `resume`, a run stopped with a checkpoint continues from it and a finished one
+    is skipped (`_resumable`)."""
     received: list[int] = []
+    drain: list[int] = []
     handlers = {s: signal.signal(s, lambda n, _: received.append(n)) for s in _STOP_SIGNALS}
+    handlers[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, lambda n, _: drain.append(n))
     try:
-        _run(names, out, parallel, deadline, extra, grace, program, received, resume)
+        _run(names, out, parallel, deadline, extra, grace, program, received, drain, resume)
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
@@ -86,7 +91,7 @@ def _resumable(run_dir: Path) -> tuple[str, dict]:
     return ("resume" if has else "fresh"), record
 
 
-def _run(names, out, parallel, deadline, extra, grace, program, received, resume=False):
+def _run(names, out, parallel, deadline, extra, grace, program, received, drain, resume=False):
     start = time.time()
     device = _device()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -98,6 +103,11 @@ def _run(names, out, parallel, deadline, extra, grace, program, received, resume
     # orchestrator left or None)
     earlier: dict[str, tuple[dict, dict | None]] = {}
     while queue or running:
+        if drain and queue:
+            print(
+                f"[{time.time() - start:6.0f} s] drain: not starting {' '.join(queue)}", flush=True
+            )
+            queue.clear()
         while queue and len(running) < parallel:
             name = queue.pop(0)
             run_dir = out / name

@@ -20,7 +20,10 @@
 # benchmarks/remote_chain.sh` (the runs directory stays, so a `*_chosen_beta` run finds the
 # sweep it takes its β from); `rm -rf /tmp/r` starts from nothing. A fresh machine has no sweep:
 # FROM_RESULTS (space-separated names) copies those committed runs from benchmarks/results/runs/
-# first, e.g. `FROM_RESULTS=cbeta_hopper_amf RUNS=centred_hopper_amf_chosen_beta`.
+# first, e.g. `FROM_RESULTS=cbeta_hopper_amf RUNS=centred_hopper_amf_chosen_beta`; later calls
+# of the chain remember them (they stay out of r.tar.gz).
+# DRAIN=1 on a later call lets the running runs finish and starts none of those still queued
+# (SIGUSR1 to the orchestrator), e.g. when the device time left holds no more than these.
 # PROBE (run directories under /tmp/r/runs, space-separated) runs benchmarks/bonus_behaviour.py
 # on their checkpoints once no run is left (once per chain: a later call returns the same file),
 # into $OUT/bonus_behaviour.json, e.g.
@@ -45,12 +48,18 @@ cp /tmp/sweep_scaling_gpu.json /tmp/scaling_log.txt $OUT/ 2>/dev/null
 if [ -n "${RUNS:-}" ] && [ ! -e /tmp/r/started ]; then
   mkdir -p /tmp/r/runs; touch /tmp/r/started
   for name in ${FROM_RESULTS:-}; do cp -r "$REPO/benchmarks/results/runs/$name" /tmp/r/runs/ || exit 1; done
+  echo "${FROM_RESULTS:-}" > /tmp/r/from_results
   setsid nohup python benchmarks/experiments.py $RUNS --out /tmp/r/runs --parallel ${PAR:-2} --deadline ${DEADLINE:-1000} --grace 40 ${OVERRIDE:+--override $OVERRIDE} > /tmp/r/orch.log 2>&1 < /dev/null &
   sleep 3
 fi
-while [ $((SECONDS-T0)) -lt $LIMIT ] && pgrep -f benchmarks/experiments.py > /dev/null; do sleep 5; done
+FROM_RESULTS=$(cat /tmp/r/from_results 2>/dev/null)
+# The orchestrator's command line; the bracket keeps this pattern from matching a shell that
+# only quotes it.
+ORCH='python[^ ]* benchmarks/experiments[.]py'
+if [ -n "${DRAIN:-}" ]; then pkill -USR1 -f "$ORCH" && echo "drain: no queued run will start"; fi
+while [ $((SECONDS-T0)) -lt $LIMIT ] && pgrep -f "$ORCH" > /dev/null; do sleep 5; done
 nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader
-if [ -n "${PROBE:-}" ] && [ ! -e /tmp/r/bonus_behaviour.json ] && ! pgrep -f benchmarks/experiments.py > /dev/null; then
+if [ -n "${PROBE:-}" ] && [ ! -e /tmp/r/bonus_behaviour.json ] && ! pgrep -f "$ORCH" > /dev/null; then
   python benchmarks/bonus_behaviour.py $(for d in $PROBE; do echo "/tmp/r/runs/$d"; done) \
     --out /tmp/r/bonus_behaviour.json > /tmp/r/probe_log.txt 2>&1; echo "probe rc=$?"
 fi

@@ -350,6 +350,37 @@ def test_sigterm_to_the_experiments_process_stops_its_run_and_starts_no_more(tmp
     assert not (out / "hopper_amf").exists()
 
 
+_STUB_UNTIL_RELEASED = """
+import pathlib, signal, sys, time
+run_dir = pathlib.Path(next(a for a in sys.argv if a.startswith("run_dir="))[8:])
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(3))
+(run_dir / "started").write_text("")
+while not (run_dir.parent / "release").exists():
+    time.sleep(0.05)
+"""
+
+
+def test_sigusr1_lets_the_running_run_finish_and_starts_no_more(tmp_path):
+    stub = tmp_path / "stub.py"
+    stub.write_text(_STUB_UNTIL_RELEASED)
+    bench = Path(experiments.__file__).parent
+    out = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, "-c", _ORCHESTRATOR, str(bench), str(out), str(stub)])
+    started = out / "hopper_ppo" / "started"
+    for _ in range(1200):  # up to 60 s, as above
+        if started.exists():
+            break
+        time.sleep(0.05)
+    assert started.exists()
+    proc.send_signal(signal.SIGUSR1)
+    time.sleep(2.5)  # past the orchestrator's 1 s poll: the drain is seen before the run ends
+    (out / "release").write_text("")
+    assert proc.wait(timeout=30) == 0
+    wall = json.loads((out / "hopper_ppo" / "wall.json").read_text())
+    assert wall["returncode"] == 0 and wall["finished"] and wall["stopped_by_signal"] is None
+    assert not (out / "hopper_amf").exists()
+
+
 _STUB_SEGMENT = """
 import pathlib, sys
 args = dict(a.split("=", 1) for a in sys.argv[1:] if "=" in a)  # not a sweep's -m
