@@ -326,9 +326,11 @@ experiments.run(["hopper_ppo", "hopper_amf"], Path(sys.argv[2]), 1, 0, [], 10.0,
 """
 
 
-def test_sigterm_to_the_experiments_process_stops_its_run_and_starts_no_more(tmp_path):
+def _orchestrate(tmp_path, stub_source):
+    """`_ORCHESTRATOR` started with `stub_source` as the program of its runs, once its first
+    run (hopper_ppo) has started: (the process, its --out, the stub's path)."""
     stub = tmp_path / "stub.py"
-    stub.write_text(_STUB_RUN)
+    stub.write_text(stub_source)
     bench = Path(experiments.__file__).parent
     out = tmp_path / "runs"
     proc = subprocess.Popen([sys.executable, "-c", _ORCHESTRATOR, str(bench), str(out), str(stub)])
@@ -338,6 +340,11 @@ def test_sigterm_to_the_experiments_process_stops_its_run_and_starts_no_more(tmp
             break
         time.sleep(0.05)
     assert started.exists()
+    return proc, out, stub
+
+
+def test_sigterm_to_the_experiments_process_stops_its_run_and_starts_no_more(tmp_path):
+    proc, out, stub = _orchestrate(tmp_path, _STUB_RUN)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=30) == 0
     # The run got the signal (to checkpoint), its wall.json says why it stopped, and the queued
@@ -361,17 +368,7 @@ while not (run_dir.parent / "release").exists():
 
 
 def test_sigusr1_lets_the_running_run_finish_and_starts_no_more(tmp_path):
-    stub = tmp_path / "stub.py"
-    stub.write_text(_STUB_UNTIL_RELEASED)
-    bench = Path(experiments.__file__).parent
-    out = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-c", _ORCHESTRATOR, str(bench), str(out), str(stub)])
-    started = out / "hopper_ppo" / "started"
-    for _ in range(1200):  # up to 60 s, as above
-        if started.exists():
-            break
-        time.sleep(0.05)
-    assert started.exists()
+    proc, out, _ = _orchestrate(tmp_path, _STUB_UNTIL_RELEASED)
     proc.send_signal(signal.SIGUSR1)
     time.sleep(2.5)  # past the orchestrator's 1 s poll: the drain is seen before the run ends
     (out / "release").write_text("")
