@@ -1,0 +1,84 @@
+seed: 0
+num_seeds: 10
+num_devices: 1
+total_steps: 2998272
+num_envs: 16
+unroll_length: 128
+run_dir: /tmp/r/runs/centred_walker2d_surprise_chosen_beta
+replay_capacity: 1100000
+warmup_batches: 40
+log_every: 8
+resume: ''
+overwrite: false
+checkpoint_every: 1000
+checkpoint_minutes: 5.0
+keep_checkpoints: 3
+progress: lines
+env:
+  name: walker2d
+  delay: 40
+  episode_length: 1000
+  solver_iterations: 1
+  ls_iterations: 4
+  beta: 0.005
+  alpha_lr: 0.001
+  budget: 3000000
+ppo:
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip: 0.2
+  value_coef: 0.5
+  ent_coef: 0.0
+  policy_lr: 0.0003
+  ext_value_lr: 0.0001
+  epochs: 10
+  minibatch_size: 64
+  max_grad_norm: 0.5
+  normalize_reward: true
+  hidden:
+  - 64
+  - 64
+method:
+  name: surprise
+  num_models: 1
+  fusion: mean
+  alpha_init: 0.0
+  meta_inner: adam
+  meta_eps: 1.0e-05
+  meta_clip: 0.5
+  meta_normalizer: hold
+  center: 1.0
+  ensemble_weight: 1.0
+  model_target: next
+  model:
+    num_models: 2
+    hidden:
+    - 64
+    - 64
+    kappa: 0.001
+    c_reg: 0.01
+    cg_iters: 10
+    cg_damping: 0.01
+    backtrack_iters: 10
+    backtrack_ratio: 0.5
+    accept_ratio: 1.5
+    batch_size: 2048
+    minibatch_size: 64
+    epochs: 4
+    optimizer: trust_region
+    adam_lr: 0.001
+    schedule: phase
+    init: orthogonal
+    out_init_scale: 0.01
+    line_search: auto
+    fisher_every: 1
+  meta_lr: null
+  ext_coef: 1.0
+  activation: tanh
+  fusion_hidden: 0
+  h: 0.0
+  feature_size: 64
+  forward_weight: 0.2
+  hash_bits: 32
+  hash_tables: 3
+  hash_buckets: 1048576
